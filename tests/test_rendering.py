@@ -220,15 +220,57 @@ def test_probe_timeout_is_reported(monkeypatch):
 
 
 @render
-def test_renderer_is_reused_and_resized(renderer):
-    a = rendering.get_renderer(160, 120)
-    assert rendering.get_renderer(160, 120) is a
-    del a  # a caller must not keep a renderer across a size change (two live ones abort)
-    b = rendering.get_renderer(96, 64)
-    img = np.asarray(b.render_to_image())
+def test_renderer_process_is_reused_and_resized(renderer):
+    v, f = _quad(-40, 40, -30, 30, 0.0)
+    rendering.render_mesh(v, f, width=160, height=120)
+    pid = rendering._worker.proc.pid
+    img = rendering.render_mesh(v, f, width=96, height=64)
     assert img.shape == (64, 96, 3)
-    del b
+    assert rendering._worker.proc.pid == pid  # one process; it resizes its renderer
     assert isinstance(rendering.warm_up(96, 64), float)
+
+
+@render
+def test_stalled_render_is_retried_in_a_fresh_process(renderer, monkeypatch):
+    v, f = _quad(-40, 40, -30, 30, 0.0)
+    before = rendering.render_mesh(v, f, vertex_colors=[0.2, 0.6, 0.9], width=96, height=64)
+    pid = rendering._worker.proc.pid
+    restarts = rendering.render_stats()["restarts"]
+    real_run = rendering._Worker.run
+    calls = []
+
+    def stall_once(self, job, timeout_s):
+        calls.append(self.proc.pid)
+        if len(calls) == 1:  # the worker sleeps past the timeout, as a stalled render does
+            return real_run(self, {"sleep_s": 5.0}, 0.5)
+        return real_run(self, job, timeout_s)
+
+    monkeypatch.setattr(rendering._Worker, "run", stall_once)
+    after = rendering.render_mesh(v, f, vertex_colors=[0.2, 0.6, 0.9], width=96, height=64)
+    assert rendering.render_stats()["restarts"] == restarts + 1
+    assert calls[0] == pid and calls[1] != pid  # the stalled process was replaced
+    np.testing.assert_array_equal(after, before)  # and the retry drew the same image
+
+
+def test_render_gives_up_after_repeated_stalls(monkeypatch):
+    monkeypatch.setattr(rendering, "check_renderer", lambda *a, **k: None)
+    monkeypatch.setattr(rendering, "_worker", None)
+    monkeypatch.setattr(rendering, "RENDER_RETRIES", 1)
+
+    class Stuck:
+        n_done = 1
+        failure = "gave no image within 8 s"
+
+        def run(self, job, timeout_s):
+            return None
+
+        def close(self, kill=False):
+            pass
+
+    monkeypatch.setattr(rendering, "_Worker", Stuck)
+    v, f = _quad(-40, 40, -30, 30, 0.0)
+    with pytest.raises(RuntimeError, match="failed 2 times in a row.*no image within 8 s"):
+        rendering.render_mesh(v, f, width=96, height=64)
 
 
 def test_view_camera_projects_centre_to_image_centre():

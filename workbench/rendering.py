@@ -20,8 +20,7 @@ moves the camera toward the subject's left (+x), so ``"left30"`` and ``"profile"
 subject's left cheek. Framing is fixed: a vertical field of view of :data:`VERTICAL_FOV_DEG`
 that spans :data:`REFERENCE_SIZE_MM` at the look-at point whatever the mesh, so renders of
 different runs compare pixel for pixel. The sun light is fixed relative to the camera (from the
-viewer's upper left), plus a uniform ambient term; tone mapping is off so that background
-and unlit colours come out exactly as given.
+viewer's upper left), plus a uniform ambient term (see Shading).
 
 ``"camera"`` renders through a calibrated pinhole camera ``camera=dict(K=..., width=...,
 height=...)`` (no distortion: undistort the photo first), so that a mesh vertex at ``X`` in
@@ -35,21 +34,33 @@ puts the render at (-0.52, -0.47) px from OpenCV's projection, i.e. Open3D treat
 *corners* as integers. Passing ``cx + 0.5, cy + 0.5`` brings it to (+0.01, -0.04) px, so every
 camera this module sets up is shifted by half a pixel.
 
+Shading
+-------
+Filament draws every mesh with its *unlit* shader; the shading is computed here per vertex:
+albedo x (:data:`AMBIENT_WEIGHT` + :data:`SUN_WEIGHT` max(0, n . l)), with the sun fixed
+relative to the camera (from the viewer's upper left) and each normal turned toward the
+eye, since both sides of a surface are drawn. Tone mapping is off, so background, unlit and
+texture colours come out exactly as given (measured to 1/255).
+
 Renderer
 --------
-One ``OffscreenRenderer`` is kept per process (:func:`get_renderer`); asking for another image
-size replaces it, because two live renderers abort the interpreter at exit (Filament
-``PreconditionPanic``: a material instance still in use). Each new renderer draws one empty
-frame first: without it every later frame took 2.5-5 s instead of 0.1 s. The first render after
-a Mesa shader-cache wipe compiles shaders (~15 s): call :func:`warm_up` once and log its time.
-Before the first in-process renderer, :func:`check_renderer` creates one in a subprocess with a
-timeout, so that missing libraries raise a ``RuntimeError`` instead of hanging or crashing.
-
-Known problem (open): on this machine kind (2 cores, llvmpipe 22.3.6) a render occasionally
-stalls for tens of seconds to minutes with both llvmpipe threads busy; it was seen mostly at
-640x480 from about the third frame of a renderer, rarely at 160x120, and not cured by turning
-off anti-aliasing, shadows or post-processing, by ``LP_NUM_THREADS`` or by a fresh renderer
-per image. Renders cannot be interrupted in-process.
+Filament runs in one child process per Python process (``_filament_worker.py``), started on
+the first render and reused; the parent never loads Filament. Why a child: on this machine
+kind (2 cores, Mesa llvmpipe 22.3.6) a render sometimes gives no image for 10 s to several
+minutes, with the main thread waiting in Filament's ``BeginFrame`` and an llvmpipe thread
+running shader code all the while. Measured here, with a 468-vertex face at 640x480: never
+in 662 back-to-back renders over 60 s, but at about the 2nd-10th render when the process
+(or another one) keeps the CPU busy for seconds between renders -- the pattern of a report,
+which computes between figures. It happened with the lit and the unlit shader, with the sun
+on or off, with ``LP_NUM_THREADS=0``, single-threaded BLAS, and empty keep-alive frames in
+the gaps; a fresh process always rendered its first frames. So a render that gives nothing
+within :data:`RENDER_TIMEOUT_S` (8 s; ``WORKBENCH_RENDER_TIMEOUT_S`` overrides) has its
+process killed and is retried in a new one (about 2 s to start, warm shader cache), up to
+:data:`RENDER_RETRIES` times; :func:`render_stats` counts the restarts. The first render of a
+process after a Mesa shader-cache wipe compiles shaders (~15 s), so it gets
+:data:`FIRST_RENDER_TIMEOUT_S`: call :func:`warm_up` once and log its time. Before the first
+worker, :func:`check_renderer` probes in a subprocess with a timeout, so that missing
+libraries raise a ``RuntimeError`` naming them instead of hanging or crashing.
 """
 from __future__ import annotations
 
@@ -60,6 +71,7 @@ import os
 os.environ.setdefault("EGL_PLATFORM", "surfaceless")
 os.environ.setdefault("OPEN3D_CPU_RENDERING", "true")
 
+import atexit  # noqa: E402
 import math  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -80,12 +92,17 @@ DEFAULT_SIZE_PX = (640, 480)
 DEFAULT_MESH_RGB = (0.78, 0.76, 0.74)  # light neutral grey: shading reads well, not skin-like
 DEFAULT_POINT_RGB = (0.10, 0.25, 0.75)
 LIGHT_DIR_CAM = (0.45, 0.55, 1.0)  # direction of travel in OpenCV camera axes: from upper left
-# Output is linear in albedo and light, with no tone mapping (measured on a white quad facing
-# the light: 50000 lux sun -> 106/255, 10000 indirect -> 31/255), so these give a white
-# surface 0.7 from the sun at normal incidence plus 0.3 ambient: albedo shows unchanged there.
-SUN_INTENSITY = 75000.0  # Filament lux
-INDIRECT_INTENSITY = 18000.0
+# Shading is computed here per vertex (Lambert) and drawn with Filament's unlit shader: a white
+# surface facing the light shows SUN_WEIGHT + AMBIENT_WEIGHT = 1, so albedo shows unchanged there.
+SUN_WEIGHT = 0.7
+AMBIENT_WEIGHT = 0.3
 PROBE_TIMEOUT_S = 120.0
+# A warm render of a face at 640x480 takes 0.1-0.3 s; one that has given nothing after this
+# long has stalled (see "Renderer" above) and its process is replaced.
+RENDER_TIMEOUT_S = float(os.environ.get("WORKBENCH_RENDER_TIMEOUT_S", "8"))
+FIRST_RENDER_TIMEOUT_S = max(RENDER_TIMEOUT_S, PROBE_TIMEOUT_S)  # may compile shaders (~15 s)
+WORKER_START_S = 10.0  # a new worker imports Open3D and creates its renderer (~1.5 s here)
+RENDER_RETRIES = 3
 APT_PACKAGES = "libvulkan1 mesa-vulkan-drivers libusb-1.0-0 libegl1 libgl1"
 
 # cv = opencv camera, gl = Open3D render: the render sits (-0.5, -0.5) px from OpenCV's
@@ -103,8 +120,6 @@ def _srgb_encode_lut() -> np.ndarray:
 
 _SRGB_ENCODE_LUT = _srgb_encode_lut()  # (256,) uint8, linear -> sRGB code values
 _lock = threading.RLock()
-_renderer = None  # the one OffscreenRenderer of this process
-_renderer_size: tuple[int, int] | None = None
 _probe: tuple[bool, str] | None = None  # (ok, message), cached for the process
 
 
@@ -234,41 +249,114 @@ def _run_probe(timeout_s: float) -> tuple[bool, str]:
     )
 
 
-def get_renderer(width: int, height: int):
-    """Return this process's ``open3d.visualization.rendering.OffscreenRenderer`` of that size.
+class _Worker:
+    """The Filament child process (``_filament_worker.py``) and the pipes to it."""
 
-    Created lazily after :func:`check_renderer`; a request for another size replaces it (two
-    live renderers abort the interpreter). Do not keep the returned object across calls that
-    may change the size: a reference still held when it is replaced keeps two renderers alive
-    and Filament aborts the process. Clear the scene's geometry before and after use. Not for
-    concurrent use from several threads.
+    def __init__(self):
+        from multiprocessing.connection import Connection
 
-    Parameters
-    ----------
-    width, height : int
-        Image size in pixels, 1 to 8192.
-    """
-    global _renderer, _renderer_size
-    width, height = _check_size(width, height)
+        env = dict(os.environ)
+        env.setdefault("EGL_PLATFORM", "surfaceless")
+        env.setdefault("OPEN3D_CPU_RENDERING", "true")
+        job_r, job_w = os.pipe()
+        ans_r, ans_w = os.pipe()
+        script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_filament_worker.py")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-P", script, str(job_r), str(ans_w)], env=env, pass_fds=(job_r, ans_w),
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+        )
+        os.close(job_r)
+        os.close(ans_w)
+        self.jobs = Connection(job_w, readable=False)
+        self.answers = Connection(ans_r, writable=False)
+        self.n_done = 0
+        self.failure = ""  # why the last run gave no answer
+
+    def run(self, job: dict, timeout_s: float):
+        """Send a job and return its answer, or None if none came within ``timeout_s``."""
+        self.failure = ""
+        try:
+            self.jobs.send(job)
+            if not self.answers.poll(timeout_s):
+                self.failure = f"gave no image within {timeout_s:.0f} s"
+                return None
+            answer = self.answers.recv()
+        except (EOFError, OSError):  # the child died (e.g. a driver crash): retried like a stall
+            self.failure = f"ended with exit code {self.proc.wait()}"
+            return None
+        self.n_done += 1
+        return answer
+
+    def close(self, kill: bool = False) -> None:
+        if not kill:
+            try:
+                self.jobs.send(None)
+                self.proc.wait(timeout=5)
+            except (OSError, subprocess.TimeoutExpired):
+                kill = True
+        if kill:
+            self.proc.kill()
+            self.proc.wait()
+        self.jobs.close()
+        self.answers.close()
+
+
+_worker: _Worker | None = None
+_stats = {"renders": 0, "restarts": 0, "render_s": 0.0, "slowest_s": 0.0}
+
+
+def _close_worker() -> None:
+    global _worker
     with _lock:
-        if _renderer is not None and _renderer_size == (width, height):
-            return _renderer
-        check_renderer()
-        import gc
+        if _worker is not None:
+            _worker.close()
+            _worker = None
 
-        import open3d as o3d
 
-        if _renderer is not None:
-            _renderer.scene.clear_geometry()
-            _renderer = None
-            _renderer_size = None
-            gc.collect()  # the old engine must go before the new one starts
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Warning):
-            r = o3d.visualization.rendering.OffscreenRenderer(width, height)
-        r.scene.view.set_post_processing(False)  # no tone mapping: exact background colours
-        r.render_to_image()  # an empty first frame; without it every frame takes seconds
-        _renderer, _renderer_size = r, (width, height)
-        return r
+atexit.register(_close_worker)
+
+
+def _run_job(job: dict) -> tuple:
+    """Run one job in the Filament worker, restarting it when a render stalls."""
+    global _worker
+    check_renderer()
+    with _lock:
+        for attempt in range(1 + RENDER_RETRIES):
+            if _worker is None:
+                _worker = _Worker()
+            if _worker.n_done:
+                timeout = RENDER_TIMEOUT_S
+            elif _stats["renders"] == 0:
+                timeout = FIRST_RENDER_TIMEOUT_S  # may compile shaders
+            else:
+                timeout = RENDER_TIMEOUT_S + WORKER_START_S
+            t0 = time.perf_counter()
+            answer = _worker.run(job, timeout)
+            dt = time.perf_counter() - t0
+            if answer is not None:
+                if answer[0] == "error":
+                    raise RuntimeError(f"offscreen render failed in the renderer process: {answer[1]}")
+                _stats["renders"] += 1
+                _stats["render_s"] += dt
+                _stats["slowest_s"] = max(_stats["slowest_s"], dt)
+                return answer[1], answer[2]
+            failure = _worker.failure
+            _worker.close(kill=True)
+            _worker = None
+            _stats["restarts"] += 1
+            print(f"[workbench.rendering] the renderer process {failure} (attempt {attempt + 1} "
+                  f"of {1 + RENDER_RETRIES}); starting a new one", file=sys.stderr, flush=True)
+    raise RuntimeError(
+        f"offscreen rendering failed {1 + RENDER_RETRIES} times in a row, each time in a fresh "
+        f"renderer process (last: it {failure}); the machine may be overloaded: retry, or raise "
+        f"WORKBENCH_RENDER_TIMEOUT_S")
+
+
+def render_stats() -> dict:
+    """Counters of this process's renders: ``renders``, ``restarts`` (stalls recovered),
+    ``render_s`` (seconds waiting for images, in all) and ``slowest_s``."""
+    with _lock:
+        return dict(_stats)
 
 
 def warm_up(width: int = DEFAULT_SIZE_PX[0], height: int = DEFAULT_SIZE_PX[1]) -> float:
@@ -372,7 +460,7 @@ def _colors01(colors, n: int, name: str) -> np.ndarray:
         out = _checks.as_array(arr, name, (n, 3), np.float64)
         if out.size and (out.min() < 0 or out.max() > 1):
             raise ValueError(f"{name} as floats must lie in [0, 1]; got range [{out.min():.3g}, {out.max():.3g}]")
-    return out
+    return out.copy()  # Open3D needs a writeable buffer; as_array's is read-only
 
 
 def _resolve_frame(frame, view) -> str:
@@ -382,6 +470,30 @@ def _resolve_frame(frame, view) -> str:
     if view == "camera" and frame != "camera":
         raise ValueError(f"view='camera' needs the mesh in the camera's frame (frame='camera'); got frame={frame!r}")
     return frame
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(n, 3) unit area-weighted vertex normals (zero for unused vertices)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    fn = np.cross(b - a, c - a)  # (m, 3), |fn| = twice the area
+    vn = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
+
+
+def _lambert(vertices_world: np.ndarray, normals_world: np.ndarray, cam: ViewCamera) -> np.ndarray:
+    """(n,) shade in [0, 1]: ambient plus the camera-fixed sun on normals turned toward the camera.
+
+    Both sides of a surface are drawn, so each normal is flipped to face the eye first.
+    """
+    R, t = cam.cam_from_world[:3, :3], cam.cam_from_world[:3, 3]
+    eye = -R.T @ t  # camera centre in the render world, mm
+    n = normals_world * np.where(np.einsum("ij,ij->i", normals_world, eye - vertices_world) < 0, -1.0, 1.0)[:, None]
+    to_light = -(R.T @ np.asarray(LIGHT_DIR_CAM, float))
+    to_light /= np.linalg.norm(to_light)
+    return np.clip(AMBIENT_WEIGHT + SUN_WEIGHT * np.clip(n @ to_light, 0.0, None), 0.0, 1.0)
 
 
 def _render(
@@ -440,17 +552,12 @@ def _render(
         center = (allpts.min(0) + allpts.max(0)) / 2
         cam = view_camera(view, center, w, h)
 
-    import open3d as o3d
-
-    rendering = o3d.visualization.rendering
-    geoms = []  # (name, geometry, material)
+    geoms = []  # jobs for the worker, in the render world
     if vertices is not None:
-        mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v @ to_world.T), o3d.utility.Vector3iVector(f))
-        mesh.compute_vertex_normals()
-        mat = rendering.MaterialRecord()
-        mat.shader = "defaultLit"
-        mat.base_roughness = 0.8
-        mat.base_reflectance = 0.2
+        vw = v @ to_world.T  # (n, 3)
+        normals = _vertex_normals(vw, f)
+        shade = _lambert(vw, normals, cam)  # (n,) in [0, 1]
+        mesh = {"kind": "mesh", "vertices": vw, "faces": f.astype(np.int32), "vertex_normals": normals}
         if texture is not None or uvs is not None:
             if texture is None or uvs is None:
                 raise ValueError("uvs and texture must be given together; got only " + ("uvs" if texture is None else "texture"))
@@ -462,54 +569,30 @@ def _render(
             # written in its first rows rendered upside down without this flip).
             tri_uv = uv[f].reshape(-1, 2).copy()  # (3m, 2), 3 per face
             tri_uv[:, 1] = 1.0 - tri_uv[:, 1]
-            mesh.triangle_uvs = o3d.utility.Vector2dVector(tri_uv)
-            mesh.triangle_material_ids = o3d.utility.IntVector(np.zeros(len(f), np.int32))
+            mesh["triangle_uvs"] = tri_uv
             # Filament decodes the albedo as sRGB and, with tone mapping off, writes linear
-            # values: encode first so that the texture's own values come out.
-            mat.albedo_img = o3d.geometry.Image(np.ascontiguousarray(_SRGB_ENCODE_LUT[tex]))
-            # without vertex colours Open3D multiplies the texture by 0.5 (measured)
+            # values: encode first so that the texture's own values come out (measured exact).
+            mesh["texture"] = np.ascontiguousarray(_SRGB_ENCODE_LUT[tex])
             tint = (1.0, 1.0, 1.0) if vertex_colors is None else vertex_colors
-            mesh.vertex_colors = o3d.utility.Vector3dVector(_colors01(tint, len(v), "vertex_colors"))
         else:
-            rgb = DEFAULT_MESH_RGB if vertex_colors is None else vertex_colors
-            mesh.vertex_colors = o3d.utility.Vector3dVector(_colors01(rgb, len(v), "vertex_colors"))
-        geoms.append(("mesh", mesh, mat))
+            tint = DEFAULT_MESH_RGB if vertex_colors is None else vertex_colors
+        # the unlit shader multiplies texture by vertex colour exactly (measured to 1/255)
+        mesh["vertex_colors"] = _colors01(tint, len(v), "vertex_colors") * shade[:, None]
+        geoms.append(mesh)
     if pts is not None:
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts @ to_world.T))
         rgb = DEFAULT_POINT_RGB if point_colors is None else point_colors
-        pcd.colors = o3d.utility.Vector3dVector(_colors01(rgb, len(pts), "point_colors"))
-        pmat = rendering.MaterialRecord()
-        pmat.shader = "defaultUnlit"
-        pmat.point_size = float(point_size_px)
-        geoms.append(("points", pcd, pmat))
+        geoms.append({"kind": "points", "points": pts @ to_world.T, "point_size": float(point_size_px),
+                      "colors": _colors01(rgb, len(pts), "point_colors")})
 
     # Open3D treats pixel corners as integers: shift the principal point by half a pixel.
     K_o3d = cam.K.copy()
     K_o3d[0, 2] += _PIXEL_SHIFT_PX
     K_o3d[1, 2] += _PIXEL_SHIFT_PX
-    light_world = cam.cam_from_world[:3, :3].T @ np.asarray(LIGHT_DIR_CAM)  # (3,)
-    light_world /= np.linalg.norm(light_world)
-
-    with _lock:
-        r = get_renderer(cam.width, cam.height)
-        scene = r.scene
-        scene.clear_geometry()
-        try:
-            scene.set_background([float(bg[0]), float(bg[1]), float(bg[2]), 1.0])
-            scene.scene.set_sun_light(light_world.astype(np.float32), [1.0, 1.0, 1.0], SUN_INTENSITY)
-            scene.scene.enable_sun_light(True)
-            scene.scene.set_indirect_light_intensity(INDIRECT_INTENSITY)
-            scene.view.set_shadowing(False)  # shadow acne on a coarse face costs more than it shows
-            for name, geom, mat in geoms:
-                scene.add_geometry(name, geom, mat)
-            r.setup_camera(K_o3d, cam.cam_from_world, cam.width, cam.height)
-            rgb = np.array(r.render_to_image(), dtype=np.uint8, copy=True)
-            if want_depth:
-                depth = np.array(r.render_to_depth_image(z_in_view_space=True), dtype=np.float32, copy=True)
-            else:
-                depth = np.full(rgb.shape[:2], np.inf, np.float32)
-        finally:
-            scene.clear_geometry()  # leave no geometry alive: Filament aborts on it at exit
+    job = {"width": cam.width, "height": cam.height, "background": [*map(float, bg), 1.0],
+           "K": K_o3d, "cam_from_world": cam.cam_from_world, "want_depth": want_depth, "geoms": geoms}
+    rgb, depth = _run_job(job)
+    if depth is None:
+        depth = np.full(rgb.shape[:2], np.inf, np.float32)
     return RenderResult(rgb=rgb, coverage_mask=np.isfinite(depth), depth_mm=depth, camera=cam)
 
 
