@@ -28,7 +28,7 @@ def _step(n: int, total: int, text: str) -> float:
     return time.perf_counter()
 
 
-def _index(out: Path, capture_dir: Path, sections: list[dict], timings: dict) -> Path:
+def _index(out: Path, capture_dir: Path, sections: list[dict], timings: dict, render: dict) -> Path:
     rows = []
     for s in sections:
         thumb = f'<a href="{html.escape(s["href"])}"><img src="{html.escape(s["thumb"])}" alt="{html.escape(s["title"])}"></a>' \
@@ -47,7 +47,9 @@ table{{border-collapse:collapse}} td{{padding:2px 10px;border-bottom:1px solid #
 face is the template deformed within its bounds and textured with a procedural skin, so its ground truth is
 exact). Each section links to its pipeline's full report.</p>
 {''.join(rows)}
-<h2>Time per step</h2><table>{t}</table></body></html>
+<h2>Time per step</h2><table>{t}</table>
+<p>Offscreen renders: {render["renders"]} ({render["render_s"]:.1f} s in all, slowest {render["slowest_s"]:.1f} s);
+renderer processes restarted after a stall: {render["restarts"]}.</p></body></html>
 """
     path = out / "index.html"
     io.write_text(path, page)
@@ -67,7 +69,8 @@ def run(capture_dir: Path, out: Path) -> Path:
     timings, sections, total = {}, [], 5
     t = _step(1, total, "starting the offscreen renderer (the first render compiles shaders, ~15 s)")
     rendering.check_renderer()
-    timings["renderer warm-up"] = rendering.warm_up() if hasattr(rendering, "warm_up") else 0.0
+    timings["renderer warm-up"] = rendering.warm_up()
+    print(f"      renderer ready in {timings['renderer warm-up']:.1f} s", flush=True)
 
     t = _step(2, total, "stereo front end (skin, corners, matching, depth)")
     stereo_pipeline.run(capture_dir, out / "stereo", matcher="relaxation")
@@ -107,7 +110,10 @@ def run(capture_dir: Path, out: Path) -> Path:
               for m, e in q["methods"].items()}
     sections.append({"title": "Smoothing (figs 7, 8)", "href": "smooth/report.html", "thumb": "smooth/renders.png",
                      "facts": sfacts})
-    return _index(out, capture_dir, sections, timings)
+    render = rendering.render_stats()
+    print(f"      {render['renders']} renders in {render['render_s']:.1f} s (slowest {render['slowest_s']:.1f} s), "
+          f"{render['restarts']} renderer restarts after a stall", flush=True)
+    return _index(out, capture_dir, sections, timings, render)
 
 
 def main(argv=None) -> int:

@@ -44,23 +44,25 @@ texture colours come out exactly as given (measured to 1/255).
 
 Renderer
 --------
-Filament runs in one child process per Python process (``_filament_worker.py``), started on
-the first render and reused; the parent never loads Filament. Why a child: on this machine
-kind (2 cores, Mesa llvmpipe 22.3.6) a render sometimes gives no image for 10 s to several
-minutes, with the main thread waiting in Filament's ``BeginFrame`` and an llvmpipe thread
-running shader code all the while. Measured here, with a 468-vertex face at 640x480: never
-in 662 back-to-back renders over 60 s, but at about the 2nd-10th render when the process
-(or another one) keeps the CPU busy for seconds between renders -- the pattern of a report,
-which computes between figures. It happened with the lit and the unlit shader, with the sun
-on or off, with ``LP_NUM_THREADS=0``, single-threaded BLAS, and empty keep-alive frames in
-the gaps; a fresh process always rendered its first frames. So a render that gives nothing
-within :data:`RENDER_TIMEOUT_S` (8 s; ``WORKBENCH_RENDER_TIMEOUT_S`` overrides) has its
-process killed and is retried in a new one (about 2 s to start, warm shader cache), up to
-:data:`RENDER_RETRIES` times; :func:`render_stats` counts the restarts. The first render of a
-process after a Mesa shader-cache wipe compiles shaders (~15 s), so it gets
-:data:`FIRST_RENDER_TIMEOUT_S`: call :func:`warm_up` once and log its time. Before the first
-worker, :func:`check_renderer` probes in a subprocess with a timeout, so that missing
-libraries raise a ``RuntimeError`` naming them instead of hanging or crashing.
+Filament runs in a child process (``_filament_worker.py``), started on the first render and
+kept for the process; the parent never loads Filament. Why: on this machine kind (2 cores,
+Mesa llvmpipe 22.3.6) a render sometimes gives no image for 10 s to several minutes, the
+main thread waiting in Filament's ``BeginFrame`` while an llvmpipe thread runs shader code.
+Measured here (468-vertex face, 640x480): never in 662 back-to-back renders of one
+renderer, but at the 2nd-10th render once the process, or another, computes for a while
+between renders -- as a report does between figures -- and on most renders when one
+renderer was reused across jobs in a child process. It happened with the lit and the unlit
+shader, with the sun on or off, with ``LP_NUM_THREADS=0``, single-threaded BLAS and empty
+keep-alive frames in the gaps, so its cause is not found. What helps: a *new* renderer for
+every job (~0.25 s more; 1 stall in 25 busy-gap renders, 0 in 40 idle-gap ones), and a
+watchdog: a job that gives no image within :data:`RENDER_TIMEOUT_S` (8 s;
+``WORKBENCH_RENDER_TIMEOUT_S`` overrides) has its process killed and is retried in a new one
+(~1.5 s to start with a warm shader cache), up to :data:`RENDER_RETRIES` times;
+:func:`render_stats` counts the restarts. The first render of the process may compile
+shaders (~15 s after a Mesa shader-cache wipe), so it gets :data:`FIRST_RENDER_TIMEOUT_S`:
+call :func:`warm_up` once and log its time. Before the first worker, :func:`check_renderer`
+probes in a subprocess with a timeout, so that missing libraries raise a ``RuntimeError``
+naming them instead of hanging or crashing.
 """
 from __future__ import annotations
 
