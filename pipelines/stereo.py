@@ -84,7 +84,7 @@ def _publish(tmp: Path, out_dir: Path) -> None:
         os.replace(tmp, out_dir)
 
 
-def run(capture_dir: Path, out_dir: Path, matcher: str = "svd") -> Path:
+def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation") -> Path:
     """Reconstruct ``capture_dir`` and write the outputs to ``out_dir``; returns ``out_dir``."""
     from workbench import matching, stereo
 
@@ -121,7 +121,7 @@ def main(argv=None) -> int:
                         "parent); default %(default)s")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder; default reports/stereo_<capture name>_<matcher>")
-    p.add_argument("--matcher", choices=("svd", "relaxation", "sift"), default="svd",
+    p.add_argument("--matcher", choices=("svd", "relaxation", "sift"), default="relaxation",
                    help="svd (Pilu), relaxation (Zhang et al.) or sift (reference baseline); default %(default)s")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

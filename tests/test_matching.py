@@ -109,3 +109,67 @@ def test_pure_rotation_is_degenerate():
     xl, xr = X @ K.T, (X @ R.T) @ K.T
     with pytest.raises(StageError, match="degenerate"):
         matching.verify_matches(xl[:, :2] / xl[:, 2:], xr[:, :2] / xr[:, 2:], False)
+
+
+# ------------------------------------------------------------------ affine refinement
+
+
+def _texture(h=240, w=320, seed=0):
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur((rng.random((h, w)) * 255).astype(np.float32), (0, 0), 2.0)
+    return cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+
+
+def _affine_pair(A, b):
+    """Left texture and the right view of it under uv_r = A uv_l + b (exact, by warpAffine)."""
+    import cv2
+
+    left = _texture()
+    right = cv2.warpAffine(left, np.c_[A, b], (left.shape[1], left.shape[0]), flags=cv2.INTER_CUBIC)
+    return left, right
+
+
+def test_local_affines_and_prediction_recover_an_affine_map():
+    A, b = np.array([[0.85, 0.12], [-0.05, 1.02]]), np.array([-31.0, 4.0])
+    rng = np.random.default_rng(1)
+    uv_l = rng.uniform(0, 300, (60, 2))
+    uv_r = uv_l @ A.T + b
+    M = matching.local_affines(uv_l, uv_r, 12)
+    np.testing.assert_allclose(M, np.broadcast_to(A, M.shape), atol=1e-9)
+    q = rng.uniform(50, 250, (5, 2))
+    pred, M2, gap = matching.predict_right(q, uv_l, uv_r, 12)
+    np.testing.assert_allclose(pred, q @ A.T + b, atol=1e-6)
+    assert np.all(gap > 0)
+    # collinear neighbours leave the local affine undetermined: identity, not garbage
+    line = np.c_[np.arange(20.0), np.zeros(20)]
+    np.testing.assert_allclose(matching.local_affines(line, line + 5, 6), np.broadcast_to(np.eye(2), (20, 2, 2)))
+
+
+def test_refine_affine_removes_the_foreshortening_bias_of_square_patches():
+    # a 15 % horizontal squeeze plus shear, as between general views 10-20 degrees apart
+    A, b = np.array([[0.85, 0.10], [0.0, 1.0]]), np.array([-20.0, 3.0])
+    left, right = _affine_pair(A, b)
+    rng = np.random.default_rng(2)
+    uv_l = rng.uniform(60, 180, (40, 2))
+    truth = uv_l @ A.T + b
+    start = truth + rng.uniform(-1.2, 1.2, truth.shape)  # off by up to 1.2 px
+    warped, c_w = matching.refine_affine(left, right, uv_l, start, np.broadcast_to(A, (40, 2, 2)), False)
+    square, c_s = matching.refine_affine(left, right, uv_l, start, np.broadcast_to(np.eye(2), (40, 2, 2)), False)
+    e_w = np.linalg.norm(warped - truth, axis=1)
+    e_s = np.linalg.norm(square - truth, axis=1)
+    assert np.median(e_w) < 0.05 and e_w.max() < 0.2, (np.median(e_w), e_w.max())
+    assert np.median(e_s) > 2 * np.median(e_w)  # square patches are biased
+    assert np.all(c_w > 0.99) and np.mean(c_w) > np.mean(c_s)
+
+
+def test_refine_affine_on_rectified_pairs_moves_along_rows_only():
+    A, b = np.array([[0.9, 0.0], [0.0, 1.0]]), np.array([-25.0, 0.0])
+    left, right = _affine_pair(A, b)
+    uv_l = np.array([[100.0, 80.0], [150.0, 120.0], [200.0, 90.0]])
+    truth = uv_l @ A.T + b
+    start = truth + [[0.9, 0.0], [-0.7, 0.0], [0.4, 0.0]]
+    out, _ = matching.refine_affine(left, right, uv_l, start, np.broadcast_to(A, (3, 2, 2)), True)
+    np.testing.assert_array_equal(out[:, 1], start[:, 1])
+    assert np.abs(out[:, 0] - truth[:, 0]).max() < 0.1

@@ -115,3 +115,20 @@ def test_pipeline_outputs_and_failure(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode != 0 and "skin" in r.stderr and not out2.exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+@needs_dev
+def test_dev_targets_of_the_default_matcher():
+    """Issue 3's targets, medians over the dev captures: >= 400 verified matches, >= 98 % of them
+    within 1.5 px of the true correspondence (measured: 550 and 98.7 %)."""
+    from workbench import evaluation
+
+    n, frac = [], []
+    for subject in sorted(p for p in DEV.iterdir() if (p / "capture").is_dir()):
+        res = stereo.reconstruct_sparse(io.read_capture(subject),
+                                        stereo.StereoConfig(matching=matching.MatchingConfig(method="relaxation")))
+        m = evaluation.stereo_metrics(evaluation.read_ground_truth(subject), res)
+        n.append(m["verified_matches"])
+        frac.append(m["frac_within_px"])
+    assert np.median(n) >= 400, n
+    assert np.median(frac) >= 0.98, frac

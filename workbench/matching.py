@@ -59,7 +59,8 @@ import numpy as np
 from workbench import _checks
 from workbench.types import StageError
 
-__all__ = ["METHODS", "MatchingConfig", "Matches", "Verification", "match_corners", "verify_matches"]
+__all__ = ["METHODS", "MatchingConfig", "Matches", "Verification", "match_corners", "verify_matches",
+           "local_affines", "refine_affine", "predict_right"]
 
 METHODS = ("svd", "relaxation", "sift")
 """Matchers. ``"sift"`` is the reference baseline (OpenCV SIFT + Lowe's ratio test), not
@@ -95,6 +96,17 @@ class MatchingConfig:
     homography_ratio   : verification, general: degenerate when a homography explains at
                          least this fraction of the F inliers (0.95)
     min_matches        : fewer verified matches raise StageError (8)
+    affine_refine      : after verification, refine each right position by Gauss-Newton on
+                         the NCC of a patch warped by the local affine of its neighbouring
+                         matches (:func:`refine_affine`), then verify again (True)
+    affine_window_px   : W of that patch; odd (11)
+    affine_neighbours  : matches used for each local affine (12)
+    densify            : after that, left corners left unmatched get a right position
+                         predicted from the local affine of their verified neighbours and
+                         refined the same way; kept when the warped NCC reaches
+                         ``densify_min_ncc``, then everything is verified again (True)
+    densify_min_ncc    : (0.85)
+    densify_max_gap_px : only corners within this distance of a verified match (20)
     """
 
     method: str = "svd"
@@ -118,11 +130,19 @@ class MatchingConfig:
     smooth_tolerance_px: float = 4.0
     homography_ratio: float = 0.95
     min_matches: int = 8
+    affine_refine: bool = True
+    affine_window_px: int = 11
+    affine_neighbours: int = 12
+    densify: bool = True
+    densify_min_ncc: float = 0.85
+    densify_max_gap_px: float = 20.0
 
     def __post_init__(self):
         _checks.check_choice(self.method, "method", METHODS)
         if self.ncc_window_px < 3 or self.ncc_window_px % 2 == 0:
             raise ValueError(f"ncc_window_px must be an odd integer >= 3; got {self.ncc_window_px}")
+        if self.affine_window_px < 3 or self.affine_window_px % 2 == 0:
+            raise ValueError(f"affine_window_px must be an odd integer >= 3; got {self.affine_window_px}")
 
 
 PRESETS = {"default": MatchingConfig(), "svd": MatchingConfig(), "relaxation": MatchingConfig(method="relaxation"),
@@ -699,3 +719,135 @@ def _check_not_degenerate(uv_l, uv_r, cfg) -> None:
             f"(>= {cfg.homography_ratio:.0%}), so the scene is planar or the camera only rotated and F, R, T "
             "are not determined; move the second camera sideways (a baseline of >= 10 % of the distance)",
         )
+
+
+# ----------------------------------------------------------------------------- affine refinement
+
+
+def local_affines(uv_left_px: np.ndarray, uv_right_px: np.ndarray, k: int = 12) -> np.ndarray:
+    """(m, 2, 2) local Jacobians of the left -> right map, from each match's k nearest matches.
+
+    ``uv_r ≈ M_i (uv_l - uv_l_i) + c`` fitted by least squares over the neighbours of match i
+    (itself included) in the left image; M_i is the identity where the neighbours are fewer
+    than 4 or nearly collinear.
+    """
+    from scipy.spatial import cKDTree
+
+    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
+    uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
+    m = len(uv_l)
+    M = np.broadcast_to(np.eye(2), (m, 2, 2)).copy()
+    kk = min(k, m)
+    if kk < 4:
+        return M
+    _, nb = cKDTree(uv_l).query(uv_l, kk)  # (m, kk)
+    X = uv_l[nb] - uv_l[nb].mean(axis=1, keepdims=True)  # (m, kk, 2)
+    Y = uv_r[nb] - uv_r[nb].mean(axis=1, keepdims=True)
+    XtX = np.einsum("mki,mkj->mij", X, X)  # (m, 2, 2)
+    XtY = np.einsum("mki,mkj->mij", X, Y)
+    ev = np.linalg.eigvalsh(XtX)  # ascending
+    ok = ev[:, 0] > 1e-3 * np.maximum(ev[:, 1], 1e-12) * kk
+    M[ok] = np.linalg.solve(XtX[ok], XtY[ok]).transpose(0, 2, 1)  # uv_r = M uv_l
+    return M
+
+
+def refine_affine(
+    gray_left: np.ndarray,
+    gray_right: np.ndarray,
+    uv_left_px: np.ndarray,
+    uv_right_px: np.ndarray,
+    affines: np.ndarray,
+    rectified: bool,
+    window_px: int = 15,
+    iterations: int = 6,
+    max_shift_px: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel right positions by Gauss-Newton on the NCC of affinely warped patches.
+
+    The left W×W patch around ``uv_l`` is compared with the right image sampled at
+    ``uv_r + M (offsets)``, M the local affine (:func:`local_affines`), so that the
+    foreshortening between general views does not bias the peak as a square patch does.
+    Only the translation is solved (along u alone on rectified pairs, where rows are equal).
+    A match keeps its input position when the refinement moves it farther than
+    ``max_shift_px`` or lowers its correlation.
+
+    Returns
+    -------
+    uv_right_px : (m, 2) float64, refined
+    ncc : (m,) float64, correlation of the warped patches at the returned positions
+    """
+    import cv2
+
+    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
+    uv_r0 = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
+    M = _checks.as_array(affines, "affines", (len(uv_l), 2, 2))
+    m = len(uv_l)
+    if m == 0:
+        return uv_r0.copy(), np.zeros(0)
+    h = window_px // 2
+    off = np.arange(-h, h + 1, dtype=np.float64)
+    ox, oy = np.meshgrid(off, off)
+    o = np.stack([ox.ravel(), oy.ravel()], axis=1)  # (P, 2)
+    L = _patch_vectors(gray_left, uv_l, window_px).astype(np.float64)  # (m, P) zero-mean unit
+    gr = gray_right.astype(np.float32)
+    gx = cv2.Sobel(gr, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    gy = cv2.Sobel(gr, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+    warped = np.einsum("mij,pj->mpi", M, o)  # (m, P, 2)
+
+    def sample(img, t):
+        q = (t[:, None, :] + warped).astype(np.float32)  # (m, P, 2)
+        return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT).astype(np.float64)
+
+    def ncc_and_step(t):
+        R = sample(gr, t)
+        Rc = R - R.mean(axis=1, keepdims=True)
+        nR = np.maximum(np.linalg.norm(Rc, axis=1, keepdims=True), 1e-3)
+        Rn = Rc / nR
+        c = np.einsum("mp,mp->m", Rn, L)
+        G = np.stack([sample(gx, t), sample(gy, t)], axis=2)  # (m, P, 2)
+        Gc = G - G.mean(axis=1, keepdims=True)
+        J = (Gc - Rn[:, :, None] * np.einsum("mp,mpk->mk", Rn, Gc)[:, None, :]) / nR[:, :, None]
+        e = Rn - L  # (m, P)
+        if rectified:
+            Jx = J[:, :, 0]
+            step = np.zeros((m, 2))
+            step[:, 0] = -np.einsum("mp,mp->m", Jx, e) / np.maximum(np.einsum("mp,mp->m", Jx, Jx), 1e-12)
+        else:
+            H = np.einsum("mpi,mpj->mij", J, J) + 1e-9 * np.eye(2)
+            step = -np.linalg.solve(H, np.einsum("mpi,mp->mi", J, e)[:, :, None])[:, :, 0]
+        return c, step
+
+    c0, _ = ncc_and_step(uv_r0)
+    t = uv_r0.copy()
+    for _ in range(iterations):
+        _, step = ncc_and_step(t)
+        n = np.linalg.norm(step, axis=1, keepdims=True)
+        t = t + step * np.minimum(1.0, 0.5 / np.maximum(n, 1e-12))  # at most 0.5 px a step
+    c1, _ = ncc_and_step(t)
+    keep = (np.linalg.norm(t - uv_r0, axis=1) <= max_shift_px) & (c1 >= c0)
+    out = np.where(keep[:, None], t, uv_r0)
+    return out, np.where(keep, c1, c0)
+
+
+def predict_right(uv_query_px: np.ndarray, uv_left_px: np.ndarray, uv_right_px: np.ndarray,
+                  k: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predict the right positions of left pixels from the local affine of nearby matches.
+
+    Returns ``pred (q, 2)``, ``M (q, 2, 2)`` (see :func:`local_affines`) and the distance of
+    each query to its nearest match, px (far queries are extrapolations).
+    """
+    from scipy.spatial import cKDTree
+
+    q = _checks.as_array(uv_query_px, "uv_query_px", (-1, 2))
+    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
+    uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
+    kk = min(k, len(uv_l))
+    if len(q) == 0 or kk < 4:
+        return np.zeros((len(q), 2)), np.broadcast_to(np.eye(2), (len(q), 2, 2)).copy(), np.full(len(q), np.inf)
+    d, nb = cKDTree(uv_l).query(q, kk)  # (q, kk)
+    ml, mr = uv_l[nb].mean(axis=1), uv_r[nb].mean(axis=1)  # (q, 2)
+    X, Y = uv_l[nb] - ml[:, None], uv_r[nb] - mr[:, None]
+    XtX = np.einsum("mki,mkj->mij", X, X) + 1e-6 * np.eye(2)
+    M = np.linalg.solve(XtX, np.einsum("mki,mkj->mij", X, Y)).transpose(0, 2, 1)
+    pred = mr + np.einsum("mij,mj->mi", M, q - ml)
+    return pred, M, d[:, 0]

@@ -35,7 +35,7 @@ import numpy as np
 
 from workbench import _checks
 from workbench.corners import CornersConfig, detect_corners
-from workbench.matching import MatchingConfig, match_corners, verify_matches
+from workbench.matching import MatchingConfig, Verification, local_affines, match_corners, predict_right, refine_affine, verify_matches
 from workbench.segmentation import SegmentationConfig, SkinResult, segment_skin
 from workbench.types import StageError
 
@@ -348,6 +348,40 @@ def _sift_pairs(gray_l, gray_r, mask_l, mask_r, cfg: StereoConfig):
     return uv_l, uv_r, il[keep], ir[keep], sc[keep]
 
 
+def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver, calib, rectified, cfg, stats):
+    """Guided matching of the left corners that no match uses; returns the extended arrays and
+    the verification of the union (see ``MatchingConfig.densify``)."""
+    k_idx = np.flatnonzero(keep)
+    used = np.zeros(len(c_l), bool)
+    used[np.asarray(il, int)] = True
+    rest = np.flatnonzero(~used)
+    pred, M, gap = predict_right(c_l[rest], uv_l_raw[k_idx], uv_r_raw[k_idx], cfg.affine_neighbours)
+    h, w = gray_r.shape
+    near = (gap <= cfg.densify_max_gap_px) & (pred[:, 0] >= 0) & (pred[:, 0] <= w - 1) & (pred[:, 1] >= 0) & (pred[:, 1] <= h - 1)
+    rest, pred, M = rest[near], pred[near], M[near]
+    if rectified:
+        pred[:, 1] = c_l[rest, 1]  # rows are equal on a rectified pair
+    ref, c = refine_affine(gray_l, gray_r, c_l[rest], pred, M, rectified, window_px=cfg.affine_window_px)
+    good = c >= cfg.densify_min_ncc
+    rest, ref, c = rest[good], ref[good], c[good]
+    uv_l_raw = np.vstack([uv_l_raw, c_l[rest]])
+    uv_r_raw = np.vstack([uv_r_raw, ref])
+    ncc = np.concatenate([np.asarray(ncc, float), c])
+    score = np.concatenate([np.asarray(score, float), c])  # guided matches: their warped NCC
+    uv_l = _undistort(uv_l_raw, calib.K_left, calib.dist_left)
+    uv_r = _undistort(uv_r_raw, calib.K_right, calib.dist_right)
+    cand = np.concatenate([k_idx, len(keep) + np.arange(len(rest))])
+    ver2 = verify_matches(uv_l[cand], uv_r[cand], rectified, cfg)
+    inl = np.zeros(len(uv_l_raw), bool)
+    inl[cand[ver2.inlier]] = True
+    err = np.concatenate([ver.error_px, np.zeros(len(rest))])
+    err[cand] = ver2.error_px
+    counts = {**ver.counts, "guided_candidates": int(near.sum()), "guided_accepted_ncc": int(len(rest)),
+              "after_guided_matching": int(inl.sum())}
+    stats["verification"] = counts
+    return uv_l_raw, uv_r_raw, uv_l, uv_r, ncc, score, Verification(inl, err, ver2.F, ver2.check, counts)
+
+
 def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseResult:
     """Sparse 3-D face points from one stereo capture (paper §2.1-2.4).
 
@@ -438,6 +472,31 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
     lap("verification")
 
     keep = ver.inlier
+    if config.matching.affine_refine and method != "sift":
+        # affine-warped refinement of the verified matches, then the same verification again
+        k_idx = np.flatnonzero(keep)
+        M = local_affines(uv_l_raw[k_idx], uv_r_raw[k_idx], config.matching.affine_neighbours)
+        ref, ncc_ref = refine_affine(gray_l, gray_r, uv_l_raw[k_idx], uv_r_raw[k_idx], M, rectified,
+                                     window_px=config.matching.affine_window_px)
+        stats["affine_refinement"] = {"moved_median_px": float(np.median(np.linalg.norm(ref - uv_r_raw[k_idx], axis=1)))}
+        uv_r_raw = uv_r_raw.copy()
+        uv_r_raw[k_idx] = ref
+        ncc = np.asarray(ncc, float).copy()
+        ncc[k_idx] = ncc_ref
+        uv_r = _undistort(uv_r_raw, calib.K_right, calib.dist_right)
+        ver2 = verify_matches(uv_l[k_idx], uv_r[k_idx], rectified, config.matching)
+        keep = np.zeros_like(keep)
+        keep[k_idx[ver2.inlier]] = True
+        err = ver.error_px.copy()  # matches dropped by the first verification keep their error
+        err[k_idx] = ver2.error_px
+        ver = Verification(keep, err, ver2.F, ver2.check, {**ver.counts, "after_affine_refinement": int(keep.sum())})
+        stats["verification"] = ver.counts
+        lap("affine_refinement")
+    if config.matching.densify and config.matching.affine_refine and method != "sift":
+        uv_l_raw, uv_r_raw, uv_l, uv_r, ncc, score, ver = _densify(
+            gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver, calib, rectified, config.matching, stats)
+        keep = ver.inlier
+        lap("densify")
     uv_l, uv_r = uv_l[keep], uv_r[keep]
     depth_comparison: dict = {}
     if rectified:
