@@ -42,6 +42,14 @@ whose displacement disagrees with the median of their nearest matched neighbours
 epipolar constraint. A fit that a homography explains as well (planar scene or pure
 rotation) is rejected.
 
+After verification (:mod:`workbench.stereo`, both matchers): each verified right position is
+refined by Gauss-Newton on the NCC of a left patch warped by the local affine of the
+neighbouring matches (:func:`refine_affine`): square patches are biased by the foreshortening
+between general views (median error 0.35 -> 0.11 px on the dev general rigs). Then guided
+matching: each left corner that no match uses gets a right position predicted by that local
+affine (:func:`predict_right`), refined the same way and kept at warped NCC >= 0.85; the union
+is verified again (rows or F, and displacement consistency).
+
 References
 ----------
 M. Pilu, "A direct method for stereo correspondence based on singular value
