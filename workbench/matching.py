@@ -766,7 +766,7 @@ def refine_affine(
     uv_right_px: np.ndarray,
     affines: np.ndarray,
     rectified: bool,
-    window_px: int = 15,
+    window_px: int = 11,
     iterations: int = 6,
     max_shift_px: float = 2.0,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -796,42 +796,54 @@ def refine_affine(
     off = np.arange(-h, h + 1, dtype=np.float64)
     ox, oy = np.meshgrid(off, off)
     o = np.stack([ox.ravel(), oy.ravel()], axis=1)  # (P, 2)
-    L = _patch_vectors(gray_left, uv_l, window_px).astype(np.float64)  # (m, P) zero-mean unit
+    L = _patch_vectors(gray_left, uv_l, window_px)  # (m, P) float32, zero-mean unit-norm
     gr = gray_right.astype(np.float32)
-    gx = cv2.Sobel(gr, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
-    gy = cv2.Sobel(gr, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
-    warped = np.einsum("mij,pj->mpi", M, o)  # (m, P, 2)
+    # image and its gradients as one 3-channel image: one remap samples all three
+    stack = cv2.merge([gr, cv2.Sobel(gr, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8),
+                       cv2.Sobel(gr, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)])
+    warped = np.einsum("mij,pj->mpi", M, o).astype(np.float32)  # (m, P, 2)
 
-    def sample(img, t):
-        q = (t[:, None, :] + warped).astype(np.float32)  # (m, P, 2)
-        return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT).astype(np.float64)
+    def sample(t, channels):
+        q = t.astype(np.float32)[:, None, :] + warped  # (m, P, 2)
+        img = stack if channels == 3 else gr
+        return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
-    def ncc_and_step(t):
-        R = sample(gr, t)
+    def normalised(R):
         Rc = R - R.mean(axis=1, keepdims=True)
-        nR = np.maximum(np.linalg.norm(Rc, axis=1, keepdims=True), 1e-3)
-        Rn = Rc / nR
-        c = np.einsum("mp,mp->m", Rn, L)
-        G = np.stack([sample(gx, t), sample(gy, t)], axis=2)  # (m, P, 2)
-        Gc = G - G.mean(axis=1, keepdims=True)
-        J = (Gc - Rn[:, :, None] * np.einsum("mp,mpk->mk", Rn, Gc)[:, None, :]) / nR[:, :, None]
-        e = Rn - L  # (m, P)
-        if rectified:
-            Jx = J[:, :, 0]
-            step = np.zeros((m, 2))
-            step[:, 0] = -np.einsum("mp,mp->m", Jx, e) / np.maximum(np.einsum("mp,mp->m", Jx, Jx), 1e-12)
-        else:
-            H = np.einsum("mpi,mpj->mij", J, J) + 1e-9 * np.eye(2)
-            step = -np.linalg.solve(H, np.einsum("mpi,mp->mi", J, e)[:, :, None])[:, :, 0]
-        return c, step
+        nR = np.maximum(np.sqrt((Rc * Rc).sum(axis=1, keepdims=True)), 1e-3)
+        return Rc / nR, nR
 
-    c0, _ = ncc_and_step(uv_r0)
+    def ncc(t):
+        Rn, _ = normalised(sample(t, 1))
+        return (Rn * L).sum(axis=1).astype(np.float64)
+
+    def step_at(t):
+        S = sample(t, 3)  # (m, P, 3)
+        Rn, nR = normalised(S[..., 0])
+        Gx = S[..., 1] - S[..., 1].mean(axis=1, keepdims=True)
+        Gy = S[..., 2] - S[..., 2].mean(axis=1, keepdims=True)
+        # d(Rn)/dt: the gradient, made orthogonal to Rn (the normalisation) and scaled by 1/|Rc|
+        Jx = (Gx - Rn * (Rn * Gx).sum(axis=1, keepdims=True)) / nR
+        Jy = (Gy - Rn * (Rn * Gy).sum(axis=1, keepdims=True)) / nR
+        e = Rn - L
+        bx, by = (Jx * e).sum(axis=1), (Jy * e).sum(axis=1)
+        hxx, hxy, hyy = (Jx * Jx).sum(axis=1), (Jx * Jy).sum(axis=1), (Jy * Jy).sum(axis=1)
+        step = np.zeros((m, 2))
+        if rectified:
+            step[:, 0] = -bx / np.maximum(hxx, 1e-12)
+        else:
+            det = np.maximum(hxx * hyy - hxy * hxy, 1e-12)
+            step[:, 0] = -(hyy * bx - hxy * by) / det
+            step[:, 1] = -(hxx * by - hxy * bx) / det
+        return step
+
+    c0 = ncc(uv_r0)
     t = uv_r0.copy()
     for _ in range(iterations):
-        _, step = ncc_and_step(t)
+        step = step_at(t)
         n = np.linalg.norm(step, axis=1, keepdims=True)
         t = t + step * np.minimum(1.0, 0.5 / np.maximum(n, 1e-12))  # at most 0.5 px a step
-    c1, _ = ncc_and_step(t)
+    c1 = ncc(t)
     keep = (np.linalg.norm(t - uv_r0, axis=1) <= max_shift_px) & (c1 >= c0)
     out = np.where(keep[:, None], t, uv_r0)
     return out, np.where(keep, c1, c0)
