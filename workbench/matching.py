@@ -850,8 +850,11 @@ def refine_affine(
 
 
 def predict_right(uv_query_px: np.ndarray, uv_left_px: np.ndarray, uv_right_px: np.ndarray,
-                  k: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  k: int = 12, leave_one_out: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Predict the right positions of left pixels from the local affine of nearby matches.
+
+    ``leave_one_out``: the queries are the matches' own left pixels, and each is predicted
+    from its neighbours without itself.
 
     Returns ``pred (q, 2)``, ``M (q, 2, 2)`` (see :func:`local_affines`) and the distance of
     each query to its nearest match, px (far queries are extrapolations).
@@ -864,7 +867,12 @@ def predict_right(uv_query_px: np.ndarray, uv_left_px: np.ndarray, uv_right_px: 
     kk = min(k, len(uv_l))
     if len(q) == 0 or kk < 4:
         return np.zeros((len(q), 2)), np.broadcast_to(np.eye(2), (len(q), 2, 2)).copy(), np.full(len(q), np.inf)
-    d, nb = cKDTree(uv_l).query(q, kk)  # (q, kk)
+    if leave_one_out:
+        kk = min(k + 1, len(uv_l))
+        d, nb = cKDTree(uv_l).query(q, kk)
+        d, nb = d[:, 1:], nb[:, 1:]  # the first is the match itself
+    else:
+        d, nb = cKDTree(uv_l).query(q, kk)  # (q, kk)
     ml, mr = uv_l[nb].mean(axis=1), uv_r[nb].mean(axis=1)  # (q, 2)
     X, Y = uv_l[nb] - ml[:, None], uv_r[nb] - mr[:, None]
     XtX = np.einsum("mki,mkj->mij", X, X) + 1e-6 * np.eye(2)

@@ -353,7 +353,7 @@ def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver,
     the verification of the union (see ``MatchingConfig.densify``)."""
     k_idx = np.flatnonzero(keep)
     used = np.zeros(len(c_l), bool)
-    used[np.asarray(il, int)] = True
+    used[np.asarray(il, int)[k_idx]] = True  # corners of rejected putative matches get a second chance
     rest = np.flatnonzero(~used)
     pred, M, gap = predict_right(c_l[rest], uv_l_raw[k_idx], uv_r_raw[k_idx], cfg.affine_neighbours)
     h, w = gray_r.shape
@@ -478,6 +478,17 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
         M = local_affines(uv_l_raw[k_idx], uv_r_raw[k_idx], config.matching.affine_neighbours)
         ref, ncc_ref = refine_affine(gray_l, gray_r, uv_l_raw[k_idx], uv_r_raw[k_idx], M, rectified,
                                      window_px=config.matching.affine_window_px)
+        # a second start where the neighbours put the match: a corner matched a few pixels
+        # off passes the checks but converges to the wrong peak from its own position
+        pred, M2, _ = predict_right(uv_l_raw[k_idx], uv_l_raw[k_idx], ref, config.matching.affine_neighbours,
+                                    leave_one_out=True)
+        if rectified:
+            pred[:, 1] = uv_l_raw[k_idx, 1]
+        ref2, ncc2 = refine_affine(gray_l, gray_r, uv_l_raw[k_idx], pred, M2, rectified,
+                                   window_px=config.matching.affine_window_px)
+        better = (ncc2 > ncc_ref + 1e-6) & (np.linalg.norm(ref2 - ref, axis=1) > 0.5)
+        ref[better], ncc_ref[better] = ref2[better], ncc2[better]
+        stats["affine_refinement_second_start"] = int(better.sum())
         stats["affine_refinement"] = {"moved_median_px": float(np.median(np.linalg.norm(ref - uv_r_raw[k_idx], axis=1)))}
         uv_r_raw = uv_r_raw.copy()
         uv_r_raw[k_idx] = ref
