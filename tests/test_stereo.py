@@ -120,7 +120,7 @@ def test_pipeline_outputs_and_failure(tmp_path):
 @needs_dev
 def test_dev_targets_of_the_default_matcher():
     """Issue 3's targets, medians over the dev captures: >= 400 verified matches, >= 98 % of them
-    within 1.5 px of the true correspondence (measured: 550 and 98.7 %)."""
+    within 1.5 px of the true correspondence (measured: 584 and 99.4 %)."""
     from workbench import evaluation
 
     n, frac = [], []

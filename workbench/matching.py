@@ -45,7 +45,7 @@ rotation) is rejected.
 After verification (:mod:`workbench.stereo`, both matchers): each verified right position is
 refined by Gauss-Newton on the NCC of a left patch warped by the local affine of the
 neighbouring matches (:func:`refine_affine`): square patches are biased by the foreshortening
-between general views (median error 0.35 -> 0.11 px on the dev general rigs). Then guided
+between general views (median error 0.35 -> 0.12 px on the dev general rigs, relaxation). Then guided
 matching: each left corner that no match uses gets a right position predicted by that local
 affine (:func:`predict_right`), refined the same way and kept at warped NCC >= 0.85; the union
 is verified again (rows or F, and displacement consistency).
