@@ -173,3 +173,18 @@ def test_refine_affine_on_rectified_pairs_moves_along_rows_only():
     out, _ = matching.refine_affine(left, right, uv_l, start, np.broadcast_to(A, (3, 2, 2)), True)
     np.testing.assert_array_equal(out[:, 1], start[:, 1])
     assert np.abs(out[:, 0] - truth[:, 0]).max() < 0.1
+
+
+def test_warped_ncc_peaks_at_the_true_position_and_checks_shapes():
+    A, b = np.array([[0.85, 0.10], [0.0, 1.0]]), np.array([-20.0, 3.0])
+    left, right = _affine_pair(A, b)
+    uv_l = np.array([[100.0, 90.0], [150.0, 130.0]])
+    truth = uv_l @ A.T + b
+    steps = np.arange(-3, 4, dtype=float)
+    cand = truth[None] + steps[:, None, None] * np.array([1.0, 0.0])
+    c = matching.warped_ncc(left, right, uv_l, cand, np.broadcast_to(A, (2, 2, 2)))
+    assert c.shape == (7, 2)
+    assert np.all(np.argmax(c, axis=0) == 3) and np.all(c[3] > 0.99)
+    np.testing.assert_allclose(matching.warped_ncc(left, right, uv_l, truth, np.broadcast_to(A, (2, 2, 2))), c[3])
+    with pytest.raises(ValueError, match="uv_right_px must be"):
+        matching.warped_ncc(left, right, uv_l, np.zeros((3, 2)), np.broadcast_to(A, (2, 2, 2)))

@@ -118,15 +118,17 @@ def test_pipeline_outputs_and_failure(tmp_path):
 
 
 @needs_dev
-def test_dev_targets_of_the_default_matcher():
+@pytest.mark.parametrize("matcher", ["relaxation", "svd"])
+def test_dev_targets_of_both_matchers(matcher):
     """Issue 3's targets, medians over the dev captures: >= 400 verified matches, >= 98 % of them
-    within 1.5 px of the true correspondence (measured: 584 and 99.4 %)."""
+    within 1.5 px of the true correspondence (measured: relaxation 558 and 99.7 %, svd 472 and
+    98.7 %)."""
     from workbench import evaluation
 
     n, frac = [], []
     for subject in sorted(p for p in DEV.iterdir() if (p / "capture").is_dir()):
         res = stereo.reconstruct_sparse(io.read_capture(subject),
-                                        stereo.StereoConfig(matching=matching.MatchingConfig(method="relaxation")))
+                                        stereo.StereoConfig(matching=matching.MatchingConfig(method=matcher)))
         m = evaluation.stereo_metrics(evaluation.read_ground_truth(subject), res)
         n.append(m["verified_matches"])
         frac.append(m["frac_within_px"])

@@ -46,9 +46,12 @@ After verification (:mod:`workbench.stereo`, both matchers): each verified right
 refined by Gauss-Newton on the NCC of a left patch warped by the local affine of the
 neighbouring matches (:func:`refine_affine`): square patches are biased by the foreshortening
 between general views (median error 0.35 -> 0.12 px on the dev general rigs, relaxation). Then guided
-matching: each left corner that no match uses gets a right position predicted by that local
-affine (:func:`predict_right`), refined the same way and kept at warped NCC >= 0.85; the union
-is verified again (rows or F, and displacement consistency).
+matching: each left corner that no verified match uses gets a right position predicted by that
+local affine (:func:`predict_right`); the warped NCC is searched along the epipolar line within
+±4 px of it (:func:`warped_ncc`), the peak must beat every peak 2 px or more away by 0.02
+(neighbours mispredict across the nose ridge, where a near false peak is common), is refined
+the same way and kept at NCC >= 0.85; the union is verified again (rows or F, and
+displacement consistency).
 
 References
 ----------
@@ -68,7 +71,7 @@ from workbench import _checks
 from workbench.types import StageError
 
 __all__ = ["METHODS", "MatchingConfig", "Matches", "Verification", "match_corners", "verify_matches",
-           "local_affines", "refine_affine", "predict_right"]
+           "local_affines", "refine_affine", "predict_right", "warped_ncc"]
 
 METHODS = ("svd", "relaxation", "sift")
 """Matchers. ``"sift"`` is the reference baseline (OpenCV SIFT + Lowe's ratio test), not
@@ -115,6 +118,10 @@ class MatchingConfig:
                          ``densify_min_ncc``, then everything is verified again (True)
     densify_min_ncc    : (0.85)
     densify_max_gap_px : only corners within this distance of a verified match (20)
+    densify_search_px  : guided matching searches the epipolar line this far either side of
+                         the prediction, in 1 px steps (4)
+    densify_margin     : ... and keeps a corner only when its best NCC beats every peak 2 px
+                         or more away by this much (0.02)
     """
 
     method: str = "svd"
@@ -144,6 +151,8 @@ class MatchingConfig:
     densify: bool = True
     densify_min_ncc: float = 0.85
     densify_max_gap_px: float = 20.0
+    densify_search_px: int = 4
+    densify_margin: float = 0.02
 
     def __post_init__(self):
         _checks.check_choice(self.method, "method", METHODS)
@@ -879,3 +888,35 @@ def predict_right(uv_query_px: np.ndarray, uv_left_px: np.ndarray, uv_right_px: 
     M = np.linalg.solve(XtX, np.einsum("mki,mkj->mij", X, Y)).transpose(0, 2, 1)
     pred = mr + np.einsum("mij,mj->mi", M, q - ml)
     return pred, M, d[:, 0]
+
+
+def warped_ncc(gray_left: np.ndarray, gray_right: np.ndarray, uv_left_px: np.ndarray,
+               uv_right_px: np.ndarray, affines: np.ndarray, window_px: int = 11) -> np.ndarray:
+    """NCC of left patches with affinely warped right patches at one or more positions.
+
+    ``uv_right_px`` is (m, 2) or (k, m, 2) (k candidate positions per match); returns (m,) or
+    (k, m). The warp is that of :func:`refine_affine`.
+    """
+    import cv2
+
+    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
+    pos = np.asarray(uv_right_px, np.float64)
+    single = pos.ndim == 2
+    pos = pos[None] if single else pos
+    if pos.shape[1:] != uv_l.shape:
+        raise ValueError(f"uv_right_px must be (m, 2) or (k, m, 2) with m = {len(uv_l)}; got {np.shape(uv_right_px)}")
+    M = _checks.as_array(affines, "affines", (len(uv_l), 2, 2))
+    h = window_px // 2
+    off = np.arange(-h, h + 1, dtype=np.float64)
+    ox, oy = np.meshgrid(off, off)
+    warped = np.einsum("mij,pj->mpi", M, np.stack([ox.ravel(), oy.ravel()], axis=1)).astype(np.float32)
+    L = _patch_vectors(gray_left, uv_l, window_px)  # (m, P)
+    gr = gray_right.astype(np.float32)
+    out = np.empty(pos.shape[:2])
+    for k, t in enumerate(pos):
+        q = t.astype(np.float32)[:, None, :] + warped
+        R = cv2.remap(gr, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        R = R - R.mean(axis=1, keepdims=True)
+        R /= np.maximum(np.sqrt((R * R).sum(axis=1, keepdims=True)), 1e-3)
+        out[k] = (R * L).sum(axis=1)
+    return out[0] if single else out

@@ -35,7 +35,7 @@ import numpy as np
 
 from workbench import _checks
 from workbench.corners import CornersConfig, detect_corners
-from workbench.matching import MatchingConfig, Verification, local_affines, match_corners, predict_right, refine_affine, verify_matches
+from workbench.matching import MatchingConfig, Verification, local_affines, match_corners, predict_right, refine_affine, verify_matches, warped_ncc
 from workbench.segmentation import SegmentationConfig, SkinResult, segment_skin
 from workbench.types import StageError
 
@@ -361,8 +361,24 @@ def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver,
     rest, pred, M = rest[near], pred[near], M[near]
     if rectified:
         pred[:, 1] = c_l[rest, 1]  # rows are equal on a rectified pair
-    ref, c = refine_affine(gray_l, gray_r, c_l[rest], pred, M, rectified, window_px=cfg.affine_window_px)
-    good = c >= cfg.densify_min_ncc
+        direction = np.broadcast_to([1.0, 0.0], pred.shape)
+    else:
+        # along the epipolar line through the prediction (F of the undistorted pixels; the
+        # direction is all that is used, so distortion barely matters here)
+        line = np.c_[c_l[rest], np.ones(len(rest))] @ ver.F.T  # (q, 3)
+        direction = np.c_[line[:, 1], -line[:, 0]] / np.maximum(np.hypot(line[:, 0], line[:, 1]), 1e-12)[:, None]
+    # search the epipolar line around the prediction for the best and a distinct NCC peak:
+    # where neighbours mispredict (e.g. across the nose ridge) a nearby false peak is common
+    steps = np.arange(-cfg.densify_search_px, cfg.densify_search_px + 1, dtype=np.float64)
+    cand = pred[None] + steps[:, None, None] * direction[None]  # (k, q, 2)
+    c_all = warped_ncc(gray_l, gray_r, c_l[rest], cand, M, cfg.affine_window_px)  # (k, q)
+    best = np.argmax(c_all, axis=0)
+    far = np.abs(steps[:, None] - steps[best][None]) >= 2
+    second = np.where(far, c_all, -1.0).max(axis=0)
+    distinct = c_all[best, np.arange(len(rest))] - second >= cfg.densify_margin
+    start = cand[best, np.arange(len(rest))]
+    ref, c = refine_affine(gray_l, gray_r, c_l[rest], start, M, rectified, window_px=cfg.affine_window_px)
+    good = (c >= cfg.densify_min_ncc) & distinct
     rest, ref, c = rest[good], ref[good], c[good]
     uv_l_raw = np.vstack([uv_l_raw, c_l[rest]])
     uv_r_raw = np.vstack([uv_r_raw, ref])
