@@ -23,8 +23,12 @@ os.environ.setdefault("EGL_PLATFORM", "surfaceless")
 os.environ.setdefault("OPEN3D_CPU_RENDERING", "true")
 
 
-def _render(rendering, o3d, np, job: dict):
+def _render(job: dict):
     """Draw one job with a new renderer; return (rgb, depth or None)."""
+    import numpy as np
+    import open3d as o3d
+
+    rendering = o3d.visualization.rendering
     w, h = int(job["width"]), int(job["height"])
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Warning):
         renderer = rendering.OffscreenRenderer(w, h)
@@ -66,10 +70,6 @@ def _serve(conn) -> None:
     import gc
     import time
 
-    import numpy as np
-    import open3d as o3d
-
-    rendering = o3d.visualization.rendering
     while True:
         try:
             job = conn.recv()
@@ -84,7 +84,7 @@ def _serve(conn) -> None:
         try:
             # A renderer that is reused stalls far more often than a fresh one (measured, see
             # workbench.rendering), so every job gets a new one (~0.25 s).
-            rgb, depth = _render(rendering, o3d, np, job)
+            rgb, depth = _render(job)
             answer = ("ok", rgb, depth)
         except Exception as exc:  # reported to the parent, which raises it with context
             answer = ("error", f"{type(exc).__name__}: {exc}")

@@ -741,6 +741,29 @@ def _check_not_degenerate(uv_l, uv_r, cfg) -> None:
 # ----------------------------------------------------------------------------- affine refinement
 
 
+def _neighbour_affines(q, uv_l, uv_r, k, leave_one_out):
+    """Least-squares affines ``uv_r ≈ M (uv_l - ml) + mr`` over the k nearest matches of each
+    query (left image). Returns M (q, 2, 2), ml, mr (q, 2) and the distance to the nearest
+    match (q,); M is the identity where the neighbours are fewer than 4 or nearly collinear."""
+    from scipy.spatial import cKDTree
+
+    n_q = len(q)
+    M = np.broadcast_to(np.eye(2), (n_q, 2, 2)).copy()
+    kk = min(k + 1 if leave_one_out else k, len(uv_l))
+    if n_q == 0 or kk - leave_one_out < 4:
+        return M, np.asarray(q, float).copy(), np.asarray(q, float).copy(), np.full(n_q, np.inf)
+    d, nb = cKDTree(uv_l).query(q, kk)  # (q, kk)
+    if leave_one_out:
+        d, nb = d[:, 1:], nb[:, 1:]  # the first is the match itself
+    ml, mr = uv_l[nb].mean(axis=1), uv_r[nb].mean(axis=1)  # (q, 2)
+    X, Y = uv_l[nb] - ml[:, None], uv_r[nb] - mr[:, None]
+    XtX = np.einsum("mki,mkj->mij", X, X)  # (q, 2, 2)
+    ev = np.linalg.eigvalsh(XtX)  # ascending
+    ok = ev[:, 0] > 1e-3 * np.maximum(ev[:, 1], 1e-12) * nb.shape[1]
+    M[ok] = np.linalg.solve(XtX[ok], np.einsum("mki,mkj->mij", X[ok], Y[ok])).transpose(0, 2, 1)
+    return M, ml, mr, d[:, 0]
+
+
 def local_affines(uv_left_px: np.ndarray, uv_right_px: np.ndarray, k: int = 12) -> np.ndarray:
     """(m, 2, 2) local Jacobians of the left -> right map, from each match's k nearest matches.
 
@@ -748,24 +771,9 @@ def local_affines(uv_left_px: np.ndarray, uv_right_px: np.ndarray, k: int = 12) 
     (itself included) in the left image; M_i is the identity where the neighbours are fewer
     than 4 or nearly collinear.
     """
-    from scipy.spatial import cKDTree
-
     uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
     uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
-    m = len(uv_l)
-    M = np.broadcast_to(np.eye(2), (m, 2, 2)).copy()
-    kk = min(k, m)
-    if kk < 4:
-        return M
-    _, nb = cKDTree(uv_l).query(uv_l, kk)  # (m, kk)
-    X = uv_l[nb] - uv_l[nb].mean(axis=1, keepdims=True)  # (m, kk, 2)
-    Y = uv_r[nb] - uv_r[nb].mean(axis=1, keepdims=True)
-    XtX = np.einsum("mki,mkj->mij", X, X)  # (m, 2, 2)
-    XtY = np.einsum("mki,mkj->mij", X, Y)
-    ev = np.linalg.eigvalsh(XtX)  # ascending
-    ok = ev[:, 0] > 1e-3 * np.maximum(ev[:, 1], 1e-12) * kk
-    M[ok] = np.linalg.solve(XtX[ok], XtY[ok]).transpose(0, 2, 1)  # uv_r = M uv_l
-    return M
+    return _neighbour_affines(uv_l, uv_l, uv_r, k, False)[0]
 
 
 def refine_affine(
@@ -801,34 +809,17 @@ def refine_affine(
     m = len(uv_l)
     if m == 0:
         return uv_r0.copy(), np.zeros(0)
-    h = window_px // 2
-    off = np.arange(-h, h + 1, dtype=np.float64)
-    ox, oy = np.meshgrid(off, off)
-    o = np.stack([ox.ravel(), oy.ravel()], axis=1)  # (P, 2)
     L = _patch_vectors(gray_left, uv_l, window_px)  # (m, P) float32, zero-mean unit-norm
     gr = gray_right.astype(np.float32)
     # image and its gradients as one 3-channel image: one remap samples all three
     stack = cv2.merge([gr, cv2.Sobel(gr, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8),
                        cv2.Sobel(gr, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)])
-    warped = np.einsum("mij,pj->mpi", M, o).astype(np.float32)  # (m, P, 2)
-
-    def sample(t, channels):
-        q = t.astype(np.float32)[:, None, :] + warped  # (m, P, 2)
-        img = stack if channels == 3 else gr
-        return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-
-    def normalised(R):
-        Rc = R - R.mean(axis=1, keepdims=True)
-        nR = np.maximum(np.sqrt((Rc * Rc).sum(axis=1, keepdims=True)), 1e-3)
-        return Rc / nR, nR
-
-    def ncc(t):
-        Rn, _ = normalised(sample(t, 1))
-        return (Rn * L).sum(axis=1).astype(np.float64)
+    warped = _warped_grid(M, window_px)  # (m, P, 2)
 
     def step_at(t):
-        S = sample(t, 3)  # (m, P, 3)
-        Rn, nR = normalised(S[..., 0])
+        q = t.astype(np.float32)[:, None, :] + warped  # (m, P, 2)
+        S = cv2.remap(stack, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)  # (m, P, 3)
+        Rn, nR = _unit_rows(S[..., 0])
         Gx = S[..., 1] - S[..., 1].mean(axis=1, keepdims=True)
         Gy = S[..., 2] - S[..., 2].mean(axis=1, keepdims=True)
         # d(Rn)/dt: the gradient, made orthogonal to Rn (the normalisation) and scaled by 1/|Rc|
@@ -846,13 +837,12 @@ def refine_affine(
             step[:, 1] = -(hxx * by - hxy * bx) / det
         return step
 
-    c0 = ncc(uv_r0)
     t = uv_r0.copy()
     for _ in range(iterations):
         step = step_at(t)
         n = np.linalg.norm(step, axis=1, keepdims=True)
         t = t + step * np.minimum(1.0, 0.5 / np.maximum(n, 1e-12))  # at most 0.5 px a step
-    c1 = ncc(t)
+    c0, c1 = warped_ncc(gray_left, gray_right, uv_l, np.stack([uv_r0, t]), M, window_px)
     keep = (np.linalg.norm(t - uv_r0, axis=1) <= max_shift_px) & (c1 >= c0)
     out = np.where(keep[:, None], t, uv_r0)
     return out, np.where(keep, c1, c0)
@@ -868,26 +858,11 @@ def predict_right(uv_query_px: np.ndarray, uv_left_px: np.ndarray, uv_right_px: 
     Returns ``pred (q, 2)``, ``M (q, 2, 2)`` (see :func:`local_affines`) and the distance of
     each query to its nearest match, px (far queries are extrapolations).
     """
-    from scipy.spatial import cKDTree
-
     q = _checks.as_array(uv_query_px, "uv_query_px", (-1, 2))
     uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
     uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
-    kk = min(k, len(uv_l))
-    if len(q) == 0 or kk < 4:
-        return np.zeros((len(q), 2)), np.broadcast_to(np.eye(2), (len(q), 2, 2)).copy(), np.full(len(q), np.inf)
-    if leave_one_out:
-        kk = min(k + 1, len(uv_l))
-        d, nb = cKDTree(uv_l).query(q, kk)
-        d, nb = d[:, 1:], nb[:, 1:]  # the first is the match itself
-    else:
-        d, nb = cKDTree(uv_l).query(q, kk)  # (q, kk)
-    ml, mr = uv_l[nb].mean(axis=1), uv_r[nb].mean(axis=1)  # (q, 2)
-    X, Y = uv_l[nb] - ml[:, None], uv_r[nb] - mr[:, None]
-    XtX = np.einsum("mki,mkj->mij", X, X) + 1e-6 * np.eye(2)
-    M = np.linalg.solve(XtX, np.einsum("mki,mkj->mij", X, Y)).transpose(0, 2, 1)
-    pred = mr + np.einsum("mij,mj->mi", M, q - ml)
-    return pred, M, d[:, 0]
+    M, ml, mr, gap = _neighbour_affines(q, uv_l, uv_r, k, leave_one_out)
+    return mr + np.einsum("mij,mj->mi", M, q - ml), M, gap
 
 
 def warped_ncc(gray_left: np.ndarray, gray_right: np.ndarray, uv_left_px: np.ndarray,
@@ -906,17 +881,26 @@ def warped_ncc(gray_left: np.ndarray, gray_right: np.ndarray, uv_left_px: np.nda
     if pos.shape[1:] != uv_l.shape:
         raise ValueError(f"uv_right_px must be (m, 2) or (k, m, 2) with m = {len(uv_l)}; got {np.shape(uv_right_px)}")
     M = _checks.as_array(affines, "affines", (len(uv_l), 2, 2))
-    h = window_px // 2
-    off = np.arange(-h, h + 1, dtype=np.float64)
-    ox, oy = np.meshgrid(off, off)
-    warped = np.einsum("mij,pj->mpi", M, np.stack([ox.ravel(), oy.ravel()], axis=1)).astype(np.float32)
+    warped = _warped_grid(M, window_px)
     L = _patch_vectors(gray_left, uv_l, window_px)  # (m, P)
     gr = gray_right.astype(np.float32)
     out = np.empty(pos.shape[:2])
     for k, t in enumerate(pos):
         q = t.astype(np.float32)[:, None, :] + warped
         R = cv2.remap(gr, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        R = R - R.mean(axis=1, keepdims=True)
-        R /= np.maximum(np.sqrt((R * R).sum(axis=1, keepdims=True)), 1e-3)
-        out[k] = (R * L).sum(axis=1)
+        out[k] = (_unit_rows(R)[0] * L).sum(axis=1)
     return out[0] if single else out
+
+
+def _warped_grid(M: np.ndarray, window_px: int) -> np.ndarray:
+    """(m, P, 2) float32 offsets of a W×W patch grid mapped by each match's affine M (m, 2, 2)."""
+    off = np.arange(-(window_px // 2), window_px // 2 + 1, dtype=np.float64)
+    ox, oy = np.meshgrid(off, off)
+    return np.einsum("mij,pj->mpi", M, np.stack([ox.ravel(), oy.ravel()], axis=1)).astype(np.float32)
+
+
+def _unit_rows(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows made zero-mean and unit-norm (norm floored at 1e-3), and their norms (m, 1)."""
+    Rc = R - R.mean(axis=1, keepdims=True)
+    nR = np.maximum(np.sqrt((Rc * Rc).sum(axis=1, keepdims=True)), 1e-3)
+    return Rc / nR, nR

@@ -504,8 +504,8 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
                                    window_px=config.matching.affine_window_px)
         better = (ncc2 > ncc_ref + 1e-6) & (np.linalg.norm(ref2 - ref, axis=1) > 0.5)
         ref[better], ncc_ref[better] = ref2[better], ncc2[better]
-        stats["affine_refinement_second_start"] = int(better.sum())
-        stats["affine_refinement"] = {"moved_median_px": float(np.median(np.linalg.norm(ref - uv_r_raw[k_idx], axis=1)))}
+        stats["affine_refinement"] = {"moved_median_px": float(np.median(np.linalg.norm(ref - uv_r_raw[k_idx], axis=1))),
+                                      "second_start_kept": int(better.sum())}
         uv_r_raw = uv_r_raw.copy()
         uv_r_raw[k_idx] = ref
         ncc = np.asarray(ncc, float).copy()
