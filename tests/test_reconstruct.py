@@ -62,7 +62,7 @@ def test_pipeline_writes_outputs(repo_root, sample, tmp_path):
     params = json.loads((out / "params.json").read_text())
     assert set(params["alpha"]) >= {"nose_width", "mouth_width", "face_depth"}
     assert all(-1 <= a <= 1 for a in params["alpha"].values())
-    assert "scale" in params["camera_from_template"] and params["scale_source"].startswith("horn")
+    assert "scale" in params["camera_from_template"] and params["scale_source"].startswith("calibrated baseline")
     assert not list(out.glob(".partial-*"))
 
 
@@ -88,7 +88,7 @@ def test_pipeline_rejects_a_missing_capture(repo_root, tmp_path):
     assert r.returncode == 1 and "does not exist" in r.stderr
 
 
-def test_landmarks_behind_the_camera_are_a_stage_error(sample, tmp_path):
+def test_swapped_clicks_are_named(sample, tmp_path):
     from workbench.types import StageError
 
     cap = tmp_path / "cap"
@@ -97,5 +97,5 @@ def test_landmarks_behind_the_camera_are_a_stage_error(sample, tmp_path):
     for name, p in d["points"].items():      # swap left/right clicks: negative disparity
         p["left"], p["right"] = p["right"], p["left"]
     (cap / "landmarks.json").write_text(json.dumps(d))
-    with pytest.raises(StageError, match="alignment: .*behind the camera"):
+    with pytest.raises(StageError, match="landmarks: the views look swapped"):
         reconstruct(io.read_capture(cap))

@@ -76,10 +76,33 @@ def test_rejects_images_of_different_sizes():
         stereo.reconstruct_sparse(cap)
 
 
+def _frontal_clicks(width, height, px_per_mm=1.55):
+    """The template's five key points seen frontally, centred: plausible clicks."""
+    from workbench.template import load_template
+
+    X = load_template("full").key_point_array(io.KEY_POINT_NAMES)
+    uv = X[:, :2] * [px_per_mm, -px_per_mm]
+    return uv - uv.mean(0) + [width / 2, height / 2]
+
+
 def test_rejects_no_skin():
-    wall = np.full((120, 160, 3), (60, 90, 160), np.uint8)
+    wall = np.full((240, 320, 3), (60, 90, 160), np.uint8)
+    cap = _capture(wall, wall)
+    lm = _frontal_clicks(320, 240)
+    object.__setattr__(cap, "landmarks_left_px", lm)
+    object.__setattr__(cap, "landmarks_right_px", lm - [20, 0])
     with pytest.raises(StageError, match="skin"):
-        stereo.reconstruct_sparse(_capture(wall, wall))
+        stereo.reconstruct_sparse(cap)
+
+
+def test_rejects_clicks_that_fit_no_face():
+    wall = np.full((240, 320, 3), (60, 90, 160), np.uint8)
+    cap = _capture(wall, wall)
+    lm = _frontal_clicks(320, 240)
+    object.__setattr__(cap, "landmarks_left_px", lm[[2, 1, 0, 4, 3]])  # names mixed up
+    object.__setattr__(cap, "landmarks_right_px", lm - [20, 0])
+    with pytest.raises(StageError, match="do not fit a face"):
+        stereo.reconstruct_sparse(cap)
 
 
 @needs_dev
@@ -109,7 +132,9 @@ def test_pipeline_outputs_and_failure(tmp_path):
     bad = tmp_path / "bad"
     wall = np.full((120, 160, 3), (60, 90, 160), np.uint8)
     cap = _capture(wall, wall)
-    io.write_capture(bad, wall, wall, cap.calib, np.full((5, 2), 10.0), np.full((5, 2), 10.0))
+    wall = np.full((240, 320, 3), (60, 90, 160), np.uint8)
+    cap = _capture(wall, wall)
+    io.write_capture(bad, wall, wall, cap.calib, _frontal_clicks(320, 240), _frontal_clicks(320, 240) - [20, 0])
     out2 = tmp_path / "out2"
     r = subprocess.run([sys.executable, str(REPO / "pipelines" / "stereo.py"), str(bad), "--out", str(out2)],
                        capture_output=True, text=True)

@@ -5,8 +5,11 @@ The capture folder format is that of the stereo dev set (``capture/`` only; grou
 
 - ``left.png``, ``right.png``: 8-bit RGB images of equal size;
 - ``calib.json``: ``image_size`` [w, h], ``K_left``, ``K_right`` (3x3, px), ``dist_left``,
-  ``dist_right`` (OpenCV [k1, k2, p1, p2, k3]), ``rig`` ("parallel" | "general"), and for
-  parallel rigs ``R``, ``t`` (mm) with ``X_right = R X_left + t`` and ``baseline_mm``;
+  ``dist_right`` (OpenCV [k1, k2, p1, p2, k3]; images and clicks are raw, distorted pixels),
+  ``rig`` ("parallel" | "calibrated" | "general"); parallel (rectified: R = I, t = (-B, 0, 0))
+  and calibrated (any known pose) rigs give ``R``, ``t`` (mm) with ``X_right = R X_left + t`` and
+  optionally ``baseline_mm``; a general rig (pose unknown) may give ``baseline_mm``, the
+  distance the camera moved, which makes its reconstruction metric;
 - ``landmarks.json``: ``points`` maps each of :data:`KEY_POINT_NAMES` to
   ``{"left": [u, v], "right": [u, v]}`` in pixels (integer = pixel centre; subject's sides).
 
@@ -32,7 +35,7 @@ KEY_POINT_NAMES = (
     "right_eye_inner_corner",
     "left_eye_inner_corner",
 )
-RIG_TYPES = ("parallel", "general")
+RIG_TYPES = ("parallel", "calibrated", "general")
 
 
 class CaptureError(ValueError):
@@ -46,10 +49,12 @@ class Calibration:
     image_size_px          : (width, height)
     K_left, K_right        : (3, 3) float64, pixels
     dist_left, dist_right  : (5,) float64, OpenCV [k1, k2, p1, p2, k3]
-    rig                    : "parallel" (rectified, R = I, t = (-B, 0, 0)) or "general"
+    rig                    : "parallel" (rectified, R = I, t = (-B, 0, 0)), "calibrated" (known
+                             R, t of any two-camera rig) or "general" (pose unknown)
     R_right_from_left      : (3, 3) float64 or None (unknown for general rigs)
     t_right_from_left_mm   : (3,) float64 or None; ``X_right = R X_left + t``
-    baseline_mm            : float or None
+    baseline_mm            : float or None; general rigs: the camera displacement when the user
+                             knows it (then the result is metric), else None
     """
 
     image_size_px: tuple[int, int]
@@ -87,13 +92,15 @@ class Calibration:
             "units": "mm",
             "pixel_convention": "integer (u, v) is a pixel centre; u right (column), v down (row)",
         }
-        if self.rig == "parallel":
+        if self.rig in ("parallel", "calibrated"):
             d.update(
                 R=self.R_right_from_left.tolist(),
                 t=self.t_right_from_left_mm.tolist(),
                 baseline_mm=float(self.baseline_mm),
                 extrinsics_convention="X_right = R @ X_left + t (OpenCV stereoCalibrate convention)",
             )
+        elif self.baseline_mm is not None:
+            d["baseline_mm"] = float(self.baseline_mm)
         return d
 
 
@@ -168,6 +175,13 @@ def _matrix(d: dict, key: str, shape: tuple, path: Path) -> np.ndarray:
     return arr
 
 
+def _number(d: dict, key: str, path: Path) -> float:
+    v = d.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise CaptureError(f"{path}: key '{key}' must be a finite number; got {v!r}")
+    return float(v)
+
+
 def _check_K(K: np.ndarray, key: str, path: Path) -> None:
     if abs(np.linalg.det(K)) < 1e-9 or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise CaptureError(f"{path}: '{key}' is singular or has non-positive focal lengths: {K.tolist()}")
@@ -192,21 +206,31 @@ def read_calibration(path: Path) -> Calibration:
     for key in ("dist_left", "dist_right"):
         dist[key] = _matrix(d, key, (5,), path) if key in d else np.zeros(5)
     R = t = baseline = None
-    if rig == "parallel":
+    if rig in ("parallel", "calibrated"):
         R = _matrix(d, "R", (3, 3), path)
         t = _matrix(d, "t", (3,), path)
         if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
             raise CaptureError(f"{path}: 'R' is not a rotation matrix (R Rᵀ ≠ I or det < 0): {R.tolist()}")
-        if np.abs(R - np.eye(3)).max() > 1e-6 or abs(t[1]) > 1e-6 or abs(t[2]) > 1e-6 or t[0] >= 0:
-            raise CaptureError(
-                f"{path}: a 'parallel' rig must have R = I and t = (-baseline, 0, 0) mm; got R={R.tolist()}, "
-                f"t={t.tolist()} (use rig 'general' for other poses)"
-            )
-        if np.abs(K_l - K_r).max() > 1e-9:
-            raise CaptureError(f"{path}: a 'parallel' rig must have K_left == K_right")
+        if np.linalg.norm(t) < 1e-6:
+            raise CaptureError(f"{path}: 't' is zero: the two cameras must be apart (t in mm)")
+        if rig == "parallel":
+            if np.abs(R - np.eye(3)).max() > 1e-6 or abs(t[1]) > 1e-6 or abs(t[2]) > 1e-6 or t[0] >= 0:
+                raise CaptureError(
+                    f"{path}: a 'parallel' rig must have R = I and t = (-baseline, 0, 0) mm; got R={R.tolist()}, "
+                    f"t={t.tolist()} (use rig 'calibrated' for other known poses)"
+                )
+            if np.abs(K_l - K_r).max() > 1e-9:
+                raise CaptureError(f"{path}: a 'parallel' rig must have K_left == K_right (use rig 'calibrated')")
         baseline = float(np.linalg.norm(t))
-        if "baseline_mm" in d and abs(float(d["baseline_mm"]) - baseline) > 1e-3 * max(baseline, 1.0):
-            raise CaptureError(f"{path}: 'baseline_mm' = {d['baseline_mm']} disagrees with |t| = {baseline:.4f} mm")
+        if "baseline_mm" in d:
+            given = _number(d, "baseline_mm", path)
+            if abs(given - baseline) > 1e-3 * max(baseline, 1.0):
+                raise CaptureError(f"{path}: 'baseline_mm' = {given} disagrees with |t| = {baseline:.4f} mm")
+    elif "baseline_mm" in d and d["baseline_mm"] is not None:
+        baseline = _number(d, "baseline_mm", path)
+        if not baseline > 0:
+            raise CaptureError(f"{path}: 'baseline_mm' must be a positive distance in mm (how far the camera "
+                               f"moved between the views); got {d['baseline_mm']!r}")
     return Calibration(tuple(size), K_l, K_r, dist["dist_left"], dist["dist_right"], rig, R, t, baseline)
 
 

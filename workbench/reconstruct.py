@@ -1,9 +1,13 @@
 """Stereo -> alignment -> correspondence -> fit: one capture to a fitted parametric face.
 
 The chain of the paper (§2.1-2.7). Reads only the capture (never ``gt/``). The result is in the
-left-camera frame (OpenCV axes), millimetres. For general rigs the stereo stage is known only up
-to scale; the skin-box/template scale of the alignment stage makes it metric, under the stated
-assumption that the subject's face is as wide as the template (adult norms).
+left-camera frame (OpenCV axes), millimetres. Parallel and calibrated rigs are metric by their
+baseline, and so is a general rig whose calib.json gives ``baseline_mm`` (how far the camera
+moved). Otherwise the scale of a general rig is unknown and comes from a size prior: the
+subject's face is assumed to have adult-norm size, measured by two cues (the spread of the five
+key points and the width of the fitted surface); ``params.json`` ``scale_source`` names which.
+The paper's skin-box scale is still computed and reported (``box_scale_factor``), not used:
+a neck, hair or a skin-coloured board beside the face change the box.
 """
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ from . import log
 from .alignment import Similarity, box_scale, horn_similarity
 from .deformation import FitConfig, FitResult, fit_template
 from .io import KEY_POINT_NAMES, Capture
-from .stereo import SparseResult, StereoConfig, reconstruct_sparse, triangulate
+from .stereo import SparseResult, StereoConfig, reconstruct_sparse, triangulate_raw
 from .template import Template, load_template
 from .types import StageError
 
@@ -69,11 +73,11 @@ def _outline(template: Template) -> np.ndarray:
 
 def align_template(template: Template, capture: Capture, sparse: SparseResult,
                    config: ReconstructConfig) -> tuple[Similarity, np.ndarray, float, str, dict]:
-    """Horn similarity from the five landmarks plus the paper's skin-box scale (§2.5).
+    """Horn similarity from the five landmarks (§2.5); the paper's skin-box scale is reported.
 
     Returns (cam_from_template in mm, landmarks in mm, mm per stereo unit, scale source, report).
     """
-    lm = triangulate(sparse.geometry, capture.landmarks_left_px, capture.landmarks_right_px)
+    lm = triangulate_raw(sparse, capture.landmarks_left_px, capture.landmarks_right_px)
     if not np.all(np.isfinite(lm)) or np.any(lm[:, 2] <= 0):
         bad = [n for n, z in zip(KEY_POINT_NAMES, lm[:, 2]) if not (np.isfinite(z) and z > 0)]
         raise StageError("alignment", f"landmarks {bad} triangulate behind the camera or at infinity "
@@ -87,15 +91,18 @@ def align_template(template: Template, capture: Capture, sparse: SparseResult,
     if np.linalg.det(T.R) < 0.5:
         raise StageError("alignment", "Horn alignment is degenerate (no proper rotation)")
     centre = src.mean(0)
-    f_box = box_scale(template.vertices_mm, T, sparse.geometry.K_left, sparse.skin_left.box_px, centre,
+    f_box = box_scale(template.vertices_mm, T, capture.calib.K_left, sparse.skin_left.box_px, centre,
                       outline=_outline(template))
     residual = np.linalg.norm(T.apply(src) - lm, axis=1)
     if sparse.metric:
-        mm_per_unit, source = 1.0, "horn (metric stereo, parallel rig)"
+        mm_per_unit = 1.0
+        source = {"parallel": "calibrated baseline (parallel rig)", "calibrated": "calibrated baseline (calibrated rig)",
+                  "general": "baseline_mm of calib.json (general rig)"}[capture.calib.rig]
     else:
-        # the box-scaled template is assumed to have the template's real size (adult norms)
-        mm_per_unit = 1.0 / (T.scale * f_box)
-        source = "skin box / template size (general rig: stereo scale unknown; face assumed template-sized)"
+        # provisional: the five key points are assumed as far apart as the template's (adult
+        # norms); reconstruct() then refines the scale from the fitted face's width
+        mm_per_unit = 1.0 / T.scale
+        source = "size prior: key-point spread (general rig: stereo scale unknown)"
     report = {
         "horn_scale": T.scale,
         "box_scale_factor": f_box,
@@ -113,7 +120,7 @@ def reconstruct(capture: Capture, config: ReconstructConfig = ReconstructConfig(
     timings = {}
     t0 = time.perf_counter()
     template = load_template(config.template)
-    sparse = reconstruct_sparse(capture, config.stereo)
+    sparse = reconstruct_sparse(capture, config.stereo, template)
     timings.update({f"stereo.{k}": v for k, v in sparse.timings_s.items()})
     timings["stereo"] = time.perf_counter() - t0
 
@@ -125,9 +132,47 @@ def reconstruct(capture: Capture, config: ReconstructConfig = ReconstructConfig(
     pts_mm = sparse.points_cam * mm_per_unit
     t2 = time.perf_counter()
     fit = fit_template(template, pts_mm, T, config.fit, landmarks_cam=lm_mm)
+    if not sparse.metric:
+        c, cues = _size_prior_correction(template, fit)
+        report["scale_cues_mm_per_unit"] = {k: v * mm_per_unit for k, v in cues.items()}
+        fit, pts_mm, lm_mm = _rescaled(fit, c), pts_mm * c, lm_mm * c
+        mm_per_unit *= c
+        source = ("size prior: geometric mean of the key-point spread and the fitted face width "
+                  "(general rig without baseline_mm: stereo scale unknown; adult norms, ~4 % per SD)")
+        report["scale_used"] = source
     timings["fit"] = time.perf_counter() - t2
     timings["total"] = time.perf_counter() - t0
     return Reconstruction(template, sparse, fit, fit.vertices_cam, pts_mm, lm_mm, mm_per_unit, source, report, timings)
+
+
+# full-template vertices at the two ends of the face width at eye level (MediaPipe canonical face)
+FACE_WIDTH_VERTICES = (234, 454)
+
+
+def _size_prior_correction(template: Template, fit: FitResult) -> tuple[float, dict]:
+    """Scale factor for a general-rig fit from the size prior, and the cues it combines.
+
+    Two cues of the face's size, each assuming adult norms (the template's size): the spread
+    of the five key points (the provisional scale, factor 1) and the width of the fitted
+    surface between :data:`FACE_WIDTH_VERTICES`. They err independently (expression moves the
+    mouth corners; the width rests on the fitted cheeks), so their geometric mean is used.
+    """
+    idx = [int(np.flatnonzero(template.full_index == i)[0]) for i in FACE_WIDTH_VERTICES]
+    w_prior = float(np.linalg.norm(template.vertices_mm[idx[0]] - template.vertices_mm[idx[1]]))
+    w_fit = float(np.linalg.norm(fit.vertices_cam[idx[0]] - fit.vertices_cam[idx[1]]))
+    width = w_prior / w_fit
+    c = float(np.sqrt(width))
+    return c, {"key_point_spread": 1.0, "face_width": width, "combined": c}
+
+
+def _rescaled(fit: FitResult, c: float) -> FitResult:
+    """The same fit with the camera frame scaled by ``c`` (template-frame shape unchanged)."""
+    import dataclasses
+
+    T = fit.cam_from_template
+    neutral = None if fit.vertices_neutral_cam is None else fit.vertices_neutral_cam * c
+    return dataclasses.replace(fit, vertices_cam=fit.vertices_cam * c, vertices_neutral_cam=neutral,
+                               cam_from_template=Similarity(T.R, T.t * c, T.scale * c))
 
 
 def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig) -> dict:

@@ -92,6 +92,23 @@ class SegmentationConfig:
                         fraction of the largest row/column sum (paper fig 2)
     open_radius_px    : radius of the morphological opening that detaches thin skin-coloured
                         bridges (hair, background speckle) from the face before blob labelling
+    region_margin     : with clicked landmarks, the face oval they imply (the template's
+                        projected surface) grown by this fraction of the face scale (the rms
+                        distance of the projected template from its centre) bounds the mask:
+                        necks, boards behind the head and hands beside it stay out
+    hair_brightness_fraction: with landmarks, pixels darker than this fraction of the face's
+                        median brightness are not skin (dark hair has skin's chromaticity)
+    region_chin_mm    : and its lower border is pulled in by this much (template mm): below the
+                        chin the neck continues the skin, so losing a little chin beats
+                        taking neck
+    region_forehead_mm: the oval also extends this far up the forehead (template mm): the
+                        template stops below most hairlines
+    seed_mahalanobis_max : with landmarks, the adapted model is seeded from the pixels of the
+                        face oval within this distance of the default model (loose: colour casts)
+    min_seed_fraction : and at least this fraction of the oval must be such pixels, else
+                        there is no face there (a wall, a greyscale image)
+    min_landmarks_in_blob : with landmarks, the face blob is the skin blob that holds the most
+                        clicked points, and it must hold at least this many
     """
 
     mahalanobis_max: float = 2.0
@@ -102,6 +119,13 @@ class SegmentationConfig:
     min_blob_fraction: float = 0.01
     box_threshold: float = 0.1
     open_radius_px: int = 2
+    region_margin: float = 0.03
+    region_forehead_mm: float = 25.0
+    region_chin_mm: float = 8.0
+    hair_brightness_fraction: float = 0.35
+    seed_mahalanobis_max: float = 2.5
+    min_seed_fraction: float = 0.15
+    min_landmarks_in_blob: int = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -224,8 +248,92 @@ def _box(mask: np.ndarray, threshold: float) -> tuple[int, int, int, int]:
     return int(uc[0]), int(vr[0]), int(uc[-1]), int(vr[-1])
 
 
+def _robust_gaussian(r: np.ndarray, g: np.ndarray, mask: np.ndarray, rounds: int = 3, keep: float = 2.5):
+    """Gaussian of (r, g) over ``mask`` refitted on its own inliers (within ``keep`` sigma) a few
+    times, so that brows, lashes, glasses and lips inside the face oval do not widen it."""
+    import cv2
+
+    m = mask.view(np.uint8)
+    mean, cov, n = _masked_gaussian(r, g, m)
+    for _ in range(rounds):
+        inl = ((_mahalanobis2(r, g, SkinModel(mean, cov)) <= keep ** 2) & mask).view(np.uint8)
+        if cv2.countNonZero(inl) < 10:
+            break
+        mean, cov, n = _masked_gaussian(r, g, inl)
+    return mean, cov, n
+
+
+def _segment_guided(rgb, r, g, brightness, landmarks_px, region, config, model) -> SkinResult:
+    """Skin segmentation bounded by the face oval and anchored on the clicked points."""
+    import cv2
+
+    from .io import KEY_POINT_NAMES
+
+    h, w = rgb.shape[:2]
+    region = np.asarray(region, bool)
+    if region.shape != (h, w):
+        raise ValueError(f"face region must have shape {(h, w)}; got {region.shape}")
+    # seed: oval pixels loosely skin-coloured under the default model (tolerates casts)
+    seed = region & (_mahalanobis2(r, g, model) <= config.seed_mahalanobis_max ** 2)
+    if cv2.countNonZero(seed.view(np.uint8)) < max(50, config.min_seed_fraction * cv2.countNonZero(region.view(np.uint8))):
+        raise StageError("segmentation", f"no skin found: only {int(seed.sum())} of the {int(region.sum())} px of "
+                         f"the face oval the clicks imply are skin-coloured (need "
+                         f"{100 * config.min_seed_fraction:.0f} %); is the image in colour, the face lit and in "
+                         f"view, and are the landmarks.json points on this image's face?")
+    mean, cov, n_sel = _robust_gaussian(r, g, seed)
+    used = SkinModel(mean, cov, source=f"adapted on the face oval ({n_sel} px) from: {model.source}")
+    d_skin = _mahalanobis2(r, g, used)
+    skin = d_skin <= config.adapt_mahalanobis_max ** 2
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * config.background_gap_px + 1,) * 2)
+    far = (cv2.dilate(region.view(np.uint8), k) == 0).view(np.uint8)
+    if cv2.countNonZero(far) >= 10:
+        bg_mean, bg_cov, _ = _masked_gaussian(r, g, far)
+        bg = SkinModel(bg_mean, bg_cov)
+        llr = (0.5 * _mahalanobis2(r, g, bg) - 0.5 * d_skin
+               + 0.5 * np.log(np.linalg.det(bg.cov_rg) / np.linalg.det(used.cov_rg)))
+        skin &= llr > 0
+    skin &= region
+    # hair has the chromaticity of skin but far less light (skin in shadow keeps ~45 %)
+    seed_bright = _masked_median(brightness, seed & (d_skin <= 2.5 ** 2))
+    skin &= brightness >= config.hair_brightness_fraction * seed_bright
+    dark = brightness < config.dark_hole_fraction * _masked_median(brightness, skin) if skin.any() else None
+    m = skin.astype(np.uint8)
+    if config.open_radius_px > 0:
+        kk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * config.open_radius_px + 1,) * 2)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kk)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    lm = np.asarray(landmarks_px, float)
+    iu = np.clip(np.round(lm[:, 0]).astype(int), 0, w - 1)
+    iv = np.clip(np.round(lm[:, 1]).astype(int), 0, h - 1)
+    # a click on a lip corner or an eye corner may sit just off the skin: look a few px around
+    rad = max(2, int(round(0.01 * max(h, w))))
+    votes = np.zeros(n, int)
+    hits = []
+    for u, v in zip(iu, iv):
+        patch = labels[max(v - rad, 0): v + rad + 1, max(u - rad, 0): u + rad + 1]
+        ids = np.unique(patch[patch > 0])
+        hits.append(ids)
+        votes[ids] += 1
+    best = int(np.argmax(votes)) if n > 1 else 0
+    if n <= 1 or votes[best] < config.min_landmarks_in_blob:
+        outside = [name for name, ids in zip(KEY_POINT_NAMES, hits) if best == 0 or best not in ids]
+        sizes = sorted(stats[1:, cv2.CC_STAT_AREA].tolist(), reverse=True)[:3]
+        raise StageError("segmentation", f"no skin blob holds the clicked points: {outside} fall outside the best "
+                         f"blob (it holds {int(votes[best]) if n > 1 else 0} of 5; largest blobs {sizes} px inside a "
+                         f"face oval of {int(region.sum())} px); check the landmarks are on this image's face and "
+                         f"the face is lit")
+    blob = labels == best
+    hole = _fill_holes(blob) & region
+    if dark is not None:
+        hole &= ~dark
+    blob |= hole
+    n_skin = int(blob.sum())
+    return SkinResult(blob, _box(blob, config.box_threshold), used, model, n_skin / (h * w))
+
+
 def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
-                 model: SkinModel | None = None) -> SkinResult:
+                 model: SkinModel | None = None, landmarks_px: np.ndarray | None = None,
+                 face_region: np.ndarray | None = None) -> SkinResult:
     """Segment the face as the biggest skin-coloured blob and find its box.
 
     Parameters
@@ -236,6 +344,11 @@ def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
         Thresholds; defaults documented on :class:`SegmentationConfig`.
     model : SkinModel, optional
         Seed skin model; :data:`DEFAULT_SKIN_MODEL` when omitted.
+    landmarks_px, face_region : (5, 2) float, (h, w) bool, optional
+        The clicked points of this image and the face oval they imply
+        (:func:`workbench.working.face_region_mask`, grown by the margin). Given both, the
+        skin model is adapted on the oval, the mask is bounded by it, and the face is the skin
+        blob holding the clicked points, not the biggest one (a board or a hand can be bigger).
 
     Returns
     -------
@@ -266,6 +379,8 @@ def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
         raise ValueError(f"rgb must be an (h, w, 3) uint8 image; got shape {rgb.shape} dtype {rgb.dtype}")
     h, w = rgb.shape[:2]
     r, g, brightness = _chromaticity(rgb)  # (h, w) each
+    if landmarks_px is not None and face_region is not None:
+        return _segment_guided(rgb, r, g, brightness, landmarks_px, face_region, config, model)
     skin0 = _mahalanobis2(r, g, model) <= config.mahalanobis_max ** 2
     blob = _biggest_blob(skin0, config.open_radius_px)
     used = model

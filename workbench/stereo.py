@@ -23,8 +23,10 @@ General rigs (relative pose unknown)
 :func:`triangulate` applies the same depth code to any pixel pairs (the five clicked
 landmarks), so they land in the same frame and units as the corners.
 
-Lens distortion is removed from pixel positions before verification and depth
-(``cv2.undistortPoints`` with ``P = K``) when the calibration has any.
+Everything runs on the working pair of :mod:`workbench.working`: both images at one face
+scale, undistorted (and rectified on ``calibrated`` rigs), so every window and threshold is
+in face units and the depth code sees pinhole pixels. Results are mapped back to the raw
+images (pixels) and to the left camera frame (points).
 """
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ from workbench.matching import MatchingConfig, Verification, local_affines, matc
 from workbench.segmentation import SegmentationConfig, SkinResult, segment_skin
 from workbench.types import StageError
 
-__all__ = ["StereoConfig", "TwoViewGeometry", "SparseResult", "reconstruct_sparse", "triangulate"]
+__all__ = ["StereoConfig", "TwoViewGeometry", "SparseResult", "reconstruct_sparse", "triangulate", "triangulate_raw"]
 
 
 @dataclass(frozen=True)
@@ -115,20 +117,24 @@ class SparseResult:
     points_cam        : (n, 3) float64, left-camera frame; mm if ``metric`` else unit-baseline units
     metric            : True = millimetres (parallel rig); False = unit baseline (general rig)
     colors_rgb        : (n, 3) uint8, left-image colour at each point
-    uv_left_px        : (n, 2) float64, left pixel of each point (as detected, distorted)
-    uv_right_px       : (n, 2) float64, right pixel
+    uv_left_px        : (n, 2) float64, left pixel of each point in the raw (distorted) image
+    uv_right_px       : (n, 2) float64, right pixel, raw
     match_ncc         : (n,) float64, patch correlation of the match (SIFT baseline: 0)
     match_score       : (n,) float64, matcher score (SVD P_ij, relaxation strength, SIFT 1 - ratio)
     epipolar_error_px : (n,) float64, |v_l - v_r| (rectified) or Sampson distance (general)
     reprojection_error_px : (n,) float64, max over both views of the reprojection error
-    geometry          : TwoViewGeometry used for depth
-    F                 : (3, 3) fundamental matrix (general rigs) or None
+    geometry          : TwoViewGeometry used for depth, in working pixels (``working``); its frame
+                        is the working left frame (= the left camera frame except on rectified
+                        ``calibrated`` rigs, see ``working.left_from_working``)
+    F                 : (3, 3) fundamental matrix of the working pixels (general rigs) or None
     check             : verification used: "rectified-rows" or "fundamental-ransac"
-    skin_left, skin_right : SkinResult of each image
+    skin_left, skin_right : SkinResult of each raw image (mask and box in raw pixels)
     depth_comparison  : general rigs: eqs 6-7 vs linear triangulation (median/max |ΔZ| in
                         unit-baseline units and relative); empty for parallel rigs
     stats             : counts per stage
     timings_s         : seconds per stage
+    working           : the :class:`workbench.working.WorkingPair` the front end ran on
+    uv_left_working_px, uv_right_working_px : (n, 2) the points' pixels in the working images
     """
 
     points_cam: np.ndarray
@@ -148,6 +154,9 @@ class SparseResult:
     depth_comparison: dict
     stats: dict
     timings_s: dict
+    working: object = None
+    uv_left_working_px: np.ndarray | None = None
+    uv_right_working_px: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.points_cam)
@@ -313,14 +322,6 @@ def _refine_pose(R: np.ndarray, t: np.ndarray, K_l, K_r, uv_l, uv_r):
     return Rx, tx, float(np.sqrt(np.mean(resid(sol.x) ** 2)))
 
 
-def _undistort(uv: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    if not np.any(dist):
-        return uv
-    import cv2
-
-    return cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
-
-
 # ----------------------------------------------------------------------------- pipeline
 
 
@@ -348,7 +349,7 @@ def _sift_pairs(gray_l, gray_r, mask_l, mask_r, cfg: StereoConfig):
     return uv_l, uv_r, il[keep], ir[keep], sc[keep]
 
 
-def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver, calib, rectified, cfg, stats):
+def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver, rectified, cfg, stats):
     """Guided matching of the left corners that no match uses; returns the extended arrays and
     the verification of the union (see ``MatchingConfig.densify``)."""
     k_idx = np.flatnonzero(keep)
@@ -363,8 +364,7 @@ def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver,
         pred[:, 1] = c_l[rest, 1]  # rows are equal on a rectified pair
         direction = np.broadcast_to([1.0, 0.0], pred.shape)
     else:
-        # along the epipolar line through the prediction (F of the undistorted pixels; the
-        # direction is all that is used, so distortion barely matters here)
+        # along the epipolar line through the prediction
         line = np.c_[c_l[rest], np.ones(len(rest))] @ ver.F.T  # (q, 3)
         direction = np.c_[line[:, 1], -line[:, 0]] / np.maximum(np.hypot(line[:, 0], line[:, 1]), 1e-12)[:, None]
     # search the epipolar line around the prediction for the best and a distinct NCC peak:
@@ -384,8 +384,7 @@ def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver,
     uv_r_raw = np.vstack([uv_r_raw, ref])
     ncc = np.concatenate([np.asarray(ncc, float), c])
     score = np.concatenate([np.asarray(score, float), c])  # guided matches: their warped NCC
-    uv_l = _undistort(uv_l_raw, calib.K_left, calib.dist_left)
-    uv_r = _undistort(uv_r_raw, calib.K_right, calib.dist_right)
+    uv_l, uv_r = uv_l_raw, uv_r_raw  # working pixels are pinhole: nothing to undistort
     cand = np.concatenate([k_idx, len(keep) + np.arange(len(rest))])
     ver2 = verify_matches(uv_l[cand], uv_r[cand], rectified, cfg)
     inl = np.zeros(len(uv_l_raw), bool)
@@ -398,39 +397,43 @@ def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver,
     return uv_l_raw, uv_r_raw, uv_l, uv_r, ncc, score, Verification(inl, err, ver2.F, ver2.check, counts)
 
 
-def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseResult:
+def reconstruct_sparse(capture, config: StereoConfig | None = None, template=None) -> SparseResult:
     """Sparse 3-D face points from one stereo capture (paper §2.1-2.4).
 
     Parameters
     ----------
     capture : workbench.io.Capture
-        Images, calibration (``rig`` "parallel" or "general") and landmarks.
+        Images, calibration (``rig`` "parallel", "calibrated" or "general") and landmarks.
     config : StereoConfig, optional
+    template : workbench.template.Template, optional
+        Its key points give the face scale and oval from the clicks (default: the full template).
 
     Returns
     -------
     SparseResult
-        Points in the left-camera frame (mm for parallel rigs, unit-baseline units for
-        general rigs), their pixels, colours, errors, the geometry, the skin results,
-        counts per stage and seconds per stage.
+        Points in the left-camera frame (mm for parallel and calibrated rigs and for general
+        rigs with ``baseline_mm``; unit-baseline units otherwise), their raw pixels, colours,
+        errors, the working geometry, the skin results, counts and seconds per stage.
 
     Raises
     ------
     ValueError
         The two images differ in size or are not uint8 RGB.
     StageError
-        Not enough skin, corners, matches (< 8 verified) or 3-D points, or a degenerate
-        fundamental matrix (planar scene or pure rotation) on a general rig.
+        Clicks that fit no face, a face too small, not enough skin, corners, matches (< 8
+        verified) or 3-D points, or a degenerate fundamental matrix on a general rig.
     """
     import cv2
+
+    from workbench.template import load_template
+    from workbench.working import face_region_mask, make_working_pair
 
     config = config or StereoConfig()
     L, Rimg = np.asarray(capture.left_rgb), np.asarray(capture.right_rgb)
     if L.shape != Rimg.shape or L.ndim != 3 or L.dtype != np.uint8 or Rimg.dtype != np.uint8:
         raise ValueError(f"capture images must be two (h, w, 3) uint8 images of one size; "
                          f"got left {L.shape} {L.dtype}, right {Rimg.shape} {Rimg.dtype}")
-    calib = capture.calib
-    rectified = calib.rig == "parallel"
+    template = template or load_template("full")
     timings: dict[str, float] = {}
     stats: dict = {}
     t0 = time.perf_counter()
@@ -441,13 +444,25 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
         timings[name] = timings.get(name, 0.0) + (t - t0)
         t0 = t
 
-    skin_l = segment_skin(L, config.segmentation)
-    skin_r = segment_skin(Rimg, config.segmentation)
-    stats["skin_px"] = {"left": int(skin_l.mask.sum()), "right": int(skin_r.mask.sum())}
+    wp = make_working_pair(capture, template)
+    rectified = wp.rig == "parallel"
+    stats["working"] = wp.to_json()
+    lap("working_images")
+
+    skins = []
+    for view, lm, pose in ((wp.left, wp.landmarks_left_px, wp.pose_left), (wp.right, wp.landmarks_right_px, wp.pose_right)):
+        uv, _ = pose.project(template.vertices_mm)
+        face_scale = float(np.sqrt(((uv - uv.mean(0)) ** 2).sum(1).mean()))
+        region = face_region_mask(template.vertices_mm, template.faces, pose, view.rgb.shape[:2],
+                                  config.segmentation.region_margin * face_scale,
+                                  config.segmentation.region_forehead_mm, config.segmentation.region_chin_mm)
+        skins.append(segment_skin(view.rgb, config.segmentation, landmarks_px=lm, face_region=region))
+    skin_l, skin_r = skins
+    stats["skin_px_working"] = {"left": int(skin_l.mask.sum()), "right": int(skin_r.mask.sum())}
     lap("segmentation")
 
-    gray_l = cv2.cvtColor(L, cv2.COLOR_RGB2GRAY)
-    gray_r = cv2.cvtColor(Rimg, cv2.COLOR_RGB2GRAY)
+    gray_l = cv2.cvtColor(wp.left.rgb, cv2.COLOR_RGB2GRAY)
+    gray_r = cv2.cvtColor(wp.right.rgb, cv2.COLOR_RGB2GRAY)
     method = config.matching.method
     if method == "sift":
         c_l, c_r, il, ir, score = _sift_pairs(gray_l, gray_r, skin_l.mask, skin_r.mask, config)
@@ -458,8 +473,9 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
         c_l = detect_corners(gray_l, skin_l.mask, config.corners).uv_px
         c_r = detect_corners(gray_r, skin_r.mask, config.corners).uv_px
         lap("corners")
-        bl, br = np.array(skin_l.box_px, float), np.array(skin_r.box_px, float)
-        shift = 0.5 * (br[:2] + br[2:]) - 0.5 * (bl[:2] + bl[2:])  # box-centre displacement, px
+        # the face's displacement between the views, from the clicks (robust to clutter that
+        # widens a skin box)
+        shift = np.median(wp.landmarks_right_px - wp.landmarks_left_px, axis=0)
         if rectified:
             shift[1] = 0.0
         stats["expected_shift_px"] = shift.tolist()
@@ -467,9 +483,7 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
         lap("matching")
         if not rectified:
             # guided second pass: candidates gated by the epipolar lines of a first F
-            uv1_l = _undistort(c_l[m.idx_left], calib.K_left, calib.dist_left)
-            uv1_r = _undistort(m.uv_right_refined_px, calib.K_right, calib.dist_right)
-            first = verify_matches(uv1_l, uv1_r, False, config.matching)
+            first = verify_matches(c_l[m.idx_left], m.uv_right_refined_px, False, config.matching)
             stats["first_pass"] = {"putative": len(m.idx_left), **first.counts}
             lap("verification")
             m = match_corners(gray_l, gray_r, c_l, c_r, shift, rectified, config.matching, F_px=first.F)
@@ -480,9 +494,7 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
     stats["corners"] = {"left": len(c_l), "right": len(c_r)}
     stats["putative_matches"] = int(len(il))
 
-    uv_l_raw, uv_r_raw = c_l[il], right_px
-    uv_l = _undistort(uv_l_raw, calib.K_left, calib.dist_left)
-    uv_r = _undistort(uv_r_raw, calib.K_right, calib.dist_right)
+    uv_l, uv_r = c_l[il], right_px
     ver = verify_matches(uv_l, uv_r, rectified, config.matching)
     stats["verification"] = ver.counts
     lap("verification")
@@ -491,26 +503,25 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
     if config.matching.affine_refine and method != "sift":
         # affine-warped refinement of the verified matches, then the same verification again
         k_idx = np.flatnonzero(keep)
-        M = local_affines(uv_l_raw[k_idx], uv_r_raw[k_idx], config.matching.affine_neighbours)
-        ref, ncc_ref = refine_affine(gray_l, gray_r, uv_l_raw[k_idx], uv_r_raw[k_idx], M, rectified,
+        M = local_affines(uv_l[k_idx], uv_r[k_idx], config.matching.affine_neighbours)
+        ref, ncc_ref = refine_affine(gray_l, gray_r, uv_l[k_idx], uv_r[k_idx], M, rectified,
                                      window_px=config.matching.affine_window_px)
         # a second start where the neighbours put the match: a corner matched a few pixels
         # off passes the checks but converges to the wrong peak from its own position
-        pred, M2, _ = predict_right(uv_l_raw[k_idx], uv_l_raw[k_idx], ref, config.matching.affine_neighbours,
+        pred, M2, _ = predict_right(uv_l[k_idx], uv_l[k_idx], ref, config.matching.affine_neighbours,
                                     leave_one_out=True)
         if rectified:
-            pred[:, 1] = uv_l_raw[k_idx, 1]
-        ref2, ncc2 = refine_affine(gray_l, gray_r, uv_l_raw[k_idx], pred, M2, rectified,
+            pred[:, 1] = uv_l[k_idx, 1]
+        ref2, ncc2 = refine_affine(gray_l, gray_r, uv_l[k_idx], pred, M2, rectified,
                                    window_px=config.matching.affine_window_px)
         better = (ncc2 > ncc_ref + 1e-6) & (np.linalg.norm(ref2 - ref, axis=1) > 0.5)
         ref[better], ncc_ref[better] = ref2[better], ncc2[better]
-        stats["affine_refinement"] = {"moved_median_px": float(np.median(np.linalg.norm(ref - uv_r_raw[k_idx], axis=1))),
+        stats["affine_refinement"] = {"moved_median_px": float(np.median(np.linalg.norm(ref - uv_r[k_idx], axis=1))),
                                       "second_start_kept": int(better.sum())}
-        uv_r_raw = uv_r_raw.copy()
-        uv_r_raw[k_idx] = ref
+        uv_r = uv_r.copy()
+        uv_r[k_idx] = ref
         ncc = np.asarray(ncc, float).copy()
         ncc[k_idx] = ncc_ref
-        uv_r = _undistort(uv_r_raw, calib.K_right, calib.dist_right)
         ver2 = verify_matches(uv_l[k_idx], uv_r[k_idx], rectified, config.matching)
         keep = np.zeros_like(keep)
         keep[k_idx[ver2.inlier]] = True
@@ -520,38 +531,41 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
         stats["verification"] = ver.counts
         lap("affine_refinement")
     if config.matching.densify and config.matching.affine_refine and method != "sift":
-        uv_l_raw, uv_r_raw, uv_l, uv_r, ncc, score, ver = _densify(
-            gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver, calib, rectified, config.matching, stats)
+        _, _, uv_l, uv_r, ncc, score, ver = _densify(
+            gray_l, gray_r, c_l, il, keep, uv_l, uv_r, ncc, score, ver, rectified, config.matching, stats)
         keep = ver.inlier
         lap("densify")
-    uv_l, uv_r = uv_l[keep], uv_r[keep]
+    uv_lk, uv_rk = uv_l[keep], uv_r[keep]
     depth_comparison: dict = {}
+    baseline = capture.calib.baseline_mm
     if rectified:
-        geometry = TwoViewGeometry(calib.K_left, calib.K_right, calib.R_right_from_left,
-                                   calib.t_right_from_left_mm, "parallel", True)
-        X = _depth_parallel(geometry, uv_l, uv_r)
+        geometry = TwoViewGeometry(wp.left.K, wp.right.K, wp.R_right_from_left, wp.t_right_from_left_mm,
+                                   "parallel", True)
+        X = _depth_parallel(geometry, uv_lk, uv_rk)
         reproj = ver.error_px[keep] / 2  # the mean row used for Y is off by half the row residual in each view
     else:
-        R, t, n_front = _pose_from_F(ver.F, calib.K_left, calib.K_right, uv_l, uv_r)
+        R, t, n_front = _pose_from_F(ver.F, wp.left.K, wp.right.K, uv_lk, uv_rk)
         stats["cheirality_in_front"] = n_front
-        R, t, rms = _refine_pose(R, t, calib.K_left, calib.K_right, uv_l, uv_r)
+        R, t, rms = _refine_pose(R, t, wp.left.K, wp.right.K, uv_lk, uv_rk)
         stats["pose_refinement_rms_sampson_px"] = rms
-        if n_front < 0.5 * len(uv_l):
-            raise StageError("stereo", f"no decomposition of E puts more than {n_front} of {len(uv_l)} points in "
+        if n_front < 0.5 * len(uv_lk):
+            raise StageError("stereo", f"no decomposition of E puts more than {n_front} of {len(uv_lk)} points in "
                              "front of both cameras; F is unreliable, check the matches (matches.json)")
-        geometry = TwoViewGeometry(calib.K_left, calib.K_right, R, t, "general", False)
-        X = _triangulate_linear(geometry.P_left, geometry.P_right, uv_l, uv_r)
-        X_paper = _depth_paper(geometry, uv_l, uv_r)
+        metric = baseline is not None  # the user measured how far the camera moved
+        geometry = TwoViewGeometry(wp.left.K, wp.right.K, R, t * (baseline if metric else 1.0), "general", metric)
+        X = _triangulate_linear(geometry.P_left, geometry.P_right, uv_lk, uv_rk)
+        X_paper = _depth_paper(geometry, uv_lk, uv_rk)
         dz = np.abs(X_paper[:, 2] - X[:, 2])
+        unit = "mm" if metric else "unit_baseline"
         depth_comparison = {
             "method_points": "linear triangulation (DLT)",
             "compared_with": "paper eqs 6-7 (closed form from the right image's x coordinate)",
-            "median_abs_dZ_unit_baseline": float(np.median(dz)),
-            "max_abs_dZ_unit_baseline": float(np.max(dz)),
+            f"median_abs_dZ_{unit}": float(np.median(dz)),
+            f"max_abs_dZ_{unit}": float(np.max(dz)),
             "median_rel_dZ": float(np.median(dz / np.abs(X[:, 2]))),
         }
-        e_l = np.linalg.norm(_project(geometry.P_left, X) - uv_l, axis=1)
-        e_r = np.linalg.norm(_project(geometry.P_right, X) - uv_r, axis=1)
+        e_l = np.linalg.norm(_project(geometry.P_left, X) - uv_lk, axis=1)
+        e_r = np.linalg.norm(_project(geometry.P_right, X) - uv_rk, axis=1)
         reproj = np.maximum(e_l, e_r)
     z_r = X @ geometry.R_right_from_left[2] + geometry.t_right_from_left[2]
     good = np.isfinite(X).all(axis=1) & (X[:, 2] > 0) & (z_r > 0) & (reproj <= config.max_reprojection_px)
@@ -561,14 +575,37 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None) -> SparseRes
         raise StageError("stereo", f"{int(good.sum())} points in front of both cameras with reprojection error <= "
                          f"{config.max_reprojection_px} px (of {len(X)} verified matches), need >= {config.min_points}")
     idx = np.flatnonzero(keep)[good]
-    uvl_px = uv_l_raw[idx]
-    col = L[np.clip(np.round(uvl_px[:, 1]).astype(int), 0, L.shape[0] - 1),
-            np.clip(np.round(uvl_px[:, 0]).astype(int), 0, L.shape[1] - 1)]
+    uvl_raw = wp.left.to_raw(uv_l[idx])
+    uvr_raw = wp.right.to_raw(uv_r[idx])
+    col = L[np.clip(np.round(uvl_raw[:, 1]).astype(int), 0, L.shape[0] - 1),
+            np.clip(np.round(uvl_raw[:, 0]).astype(int), 0, L.shape[1] - 1)]
+    raw_skins = []
+    for view, sk in ((wp.left, skin_l), (wp.right, skin_r)):
+        mask = view.mask_to_raw(sk.mask)
+        box = _raw_box(mask, config.segmentation.box_threshold) if mask.any() else (0, 0, 0, 0)
+        raw_skins.append(SkinResult(mask, box, sk.model, sk.seed_model, float(mask.mean())))
+    stats["skin_px"] = {"left": int(raw_skins[0].mask.sum()), "right": int(raw_skins[1].mask.sum())}
+    lap("outputs_to_raw")
     return SparseResult(
-        points_cam=X[good], metric=geometry.metric, colors_rgb=col,
-        uv_left_px=uvl_px, uv_right_px=uv_r_raw[idx],
+        points_cam=X[good] @ wp.left_from_working.T, metric=geometry.metric, colors_rgb=col,
+        uv_left_px=uvl_raw, uv_right_px=uvr_raw,
         match_ncc=np.asarray(ncc, float)[idx],
         match_score=np.asarray(score, float)[idx], epipolar_error_px=ver.error_px[idx],
         reprojection_error_px=reproj[good], geometry=geometry, F=ver.F, check=ver.check,
-        skin_left=skin_l, skin_right=skin_r, depth_comparison=depth_comparison, stats=stats, timings_s=timings,
+        skin_left=raw_skins[0], skin_right=raw_skins[1], depth_comparison=depth_comparison, stats=stats,
+        timings_s=timings, working=wp, uv_left_working_px=uv_l[idx], uv_right_working_px=uv_r[idx],
     )
+
+
+def _raw_box(mask, threshold):
+    from workbench.segmentation import _box
+
+    return _box(mask, threshold)
+
+
+def triangulate_raw(sparse: SparseResult, uv_left_px: np.ndarray, uv_right_px: np.ndarray) -> np.ndarray:
+    """3-D points (left-camera frame, the unit of ``sparse``) of raw (distorted) pixel pairs,
+    through the same working geometry and depth code as the corners of ``sparse``."""
+    wp = sparse.working
+    X = triangulate(sparse.geometry, wp.left.from_raw(uv_left_px), wp.right.from_raw(uv_right_px))
+    return X @ wp.left_from_working.T
