@@ -1,0 +1,422 @@
+// Telepresence receiver: decodes the avatar package and the emotion stream of
+// workbench/telepresence.py (same formats, see its docstring) and animates the face with three.js.
+// Defines the global `Telepresence`; needs the global THREE (three.bundle.min.js).
+(function (global) {
+  'use strict';
+
+  class CodecError extends Error {}
+
+  // ---------------------------------------------------------------- bytes and bits
+  function fromBase64(s) {
+    const bin = atob(s);
+    const out = new Uint8Array(bin.length);
+    for (let i = 0; i < bin.length; i++) out[i] = bin.charCodeAt(i);
+    return out;
+  }
+  function typed(Ctor, b64) { return new Ctor(fromBase64(b64).buffer); }
+
+  const CRC32_TABLE = (() => {
+    const t = new Uint32Array(256);
+    for (let i = 0; i < 256; i++) {
+      let c = i;
+      for (let k = 0; k < 8; k++) c = c & 1 ? 0xEDB88320 ^ (c >>> 1) : c >>> 1;
+      t[i] = c >>> 0;
+    }
+    return t;
+  })();
+  function crc32(bytes) {
+    let c = 0xFFFFFFFF;
+    for (let i = 0; i < bytes.length; i++) c = CRC32_TABLE[(c ^ bytes[i]) & 0xFF] ^ (c >>> 8);
+    return (c ^ 0xFFFFFFFF) >>> 0;
+  }
+  const CRC8_TABLE = (() => {
+    const t = new Uint8Array(256);
+    for (let i = 0; i < 256; i++) {
+      let c = i;
+      for (let k = 0; k < 8; k++) c = c & 0x80 ? ((c << 1) ^ 0x07) & 0xFF : (c << 1) & 0xFF;
+      t[i] = c;
+    }
+    return t;
+  })();
+  function crc8(bytes, n) {
+    let c = 0;
+    for (let i = 0; i < n; i++) c = CRC8_TABLE[c ^ bytes[i]];
+    return c;
+  }
+
+  class BitReader {
+    constructor(bytes, what) { this.b = bytes; this.pos = 0; this.what = what; }
+    bit() {
+      if (this.pos >= this.b.length * 8) throw new CodecError(`${this.what}: truncated at bit ${this.pos}`);
+      const v = (this.b[this.pos >> 3] >> (7 - (this.pos & 7))) & 1;
+      this.pos++;
+      return v;
+    }
+    read(n) { let v = 0; for (let i = 0; i < n; i++) v = v * 2 + this.bit(); return v; }
+    readUE(k) {
+      let z = 0;
+      while (this.bit() === 0) { if (++z > 40) throw new CodecError(`${this.what}: corrupt Exp-Golomb code`); }
+      return (2 ** (z + k)) + this.read(z + k) - 2 ** k;
+    }
+    readSE(k) { const u = this.readUE(k); return u % 2 === 0 ? u / 2 : -(u + 1) / 2; }
+  }
+
+  // ---------------------------------------------------------------- avatar package
+  function decodeAvatar(bytes, assets) {
+    const what = 'avatar package';
+    if (bytes.length < 8 || String.fromCharCode(...bytes.subarray(0, 4)) !== 'WBAV') {
+      throw new CodecError(`${what}: does not start with WBAV (${bytes.length} bytes)`);
+    }
+    const dv = new DataView(bytes.buffer, bytes.byteOffset, bytes.length);
+    const end = bytes.length - 4;
+    let p = 4;
+    const need = (n, field) => {
+      if (p + n > end) throw new CodecError(`${what}: truncated at ${field} (needs ${p + n} bytes, got ${end})`);
+    };
+    need(2, 'version');
+    const version = bytes[p], tidLen = bytes[p + 1]; p += 2;
+    if (version !== 1) throw new CodecError(`${what}: format version ${version}, this receiver reads 1`);
+    need(tidLen, 'template id');
+    const tid = String.fromCharCode(...bytes.subarray(p, p + tidLen)); p += tidLen;
+    need(19, 'header');
+    const tver = dv.getUint32(p, true), rver = dv.getUint32(p + 4, true), n = dv.getUint16(p + 8, true);
+    const q = dv.getFloat32(p + 10, true), scale = dv.getFloat32(p + 14, true), k = bytes[p + 18]; p += 19;
+    need(4, 'vertex section length');
+    const vlen = dv.getUint32(p, true); p += 4;
+    need(vlen, 'vertex residuals');
+    const vbytes = bytes.subarray(p, p + vlen); p += vlen;
+    need(9, 'texture header');
+    const fmt = bytes[p], w = dv.getUint16(p + 1, true), h = dv.getUint16(p + 3, true), tlen = dv.getUint32(p + 5, true);
+    p += 9;
+    need(tlen, 'texture');
+    const tex = bytes.subarray(p, p + tlen); p += tlen;
+    if (p !== end) throw new CodecError(`${what}: ${end - p} unexpected bytes before the checksum`);
+    const crc = crc32(bytes.subarray(0, end)), stored = dv.getUint32(end, true);
+    if (crc !== stored) throw new CodecError(`${what}: checksum mismatch: corrupt`);
+    if (tid !== assets.template_id || tver !== assets.template_version) {
+      throw new CodecError(`${what}: made for template ${tid} version ${tver.toString(16)}; this receiver has ` +
+                           `${assets.template_id} version ${assets.template_version.toString(16)}`);
+    }
+    if (rver !== assets.rule_version) throw new CodecError(`${what}: emotion rule version ${rver.toString(16)} differs`);
+    if (n !== assets.n_vertices) throw new CodecError(`${what}: ${n} vertices, template has ${assets.n_vertices}`);
+    const mime = {1: 'image/jpeg', 2: 'image/webp'}[fmt];
+    if (!mime) throw new CodecError(`${what}: unknown texture format code ${fmt}`);
+    const br = new BitReader(vbytes, `${what} vertex residuals`);
+    const T = assets._template, verts = new Float64Array(3 * n);
+    for (let i = 0; i < 3 * n; i++) verts[i] = scale * T[i] + q * br.readSE(k);
+    return {templateId: tid, vertices: verts, textureMime: mime, textureBytes: tex, width: w, height: h,
+            bytes: bytes.length, crc: stored};
+  }
+
+  // ---------------------------------------------------------------- emotion stream
+  function decodeStreamHeader(bytes) {
+    const what = 'stream header';
+    if (bytes.length < 20) throw new CodecError(`${what}: truncated (${bytes.length} bytes, needs 20)`);
+    if (String.fromCharCode(...bytes.subarray(0, 4)) !== 'WBES') throw new CodecError(`${what}: no WBES magic`);
+    const dv = new DataView(bytes.buffer, bytes.byteOffset, bytes.length);
+    if (crc32(bytes.subarray(0, 16)) !== dv.getUint32(16, true)) throw new CodecError(`${what}: checksum mismatch`);
+    const cfg = {version: bytes[4], fps: bytes[5], keyframeInterval: dv.getUint16(6, true), weightBits: bytes[8],
+                 pose: bytes[9] !== 0, poseStep: dv.getFloat32(10, true), predictor: bytes[14], channels: bytes[15]};
+    if (cfg.version !== 1) throw new CodecError(`${what}: format version ${cfg.version}, this receiver reads 1`);
+    return cfg;
+  }
+
+  class StreamDecoder {
+    constructor(cfg, nWeights) {
+      this.cfg = cfg; this.nw = nWeights; this.history = []; this.lastSeq = null;
+      this.shown = 0; this.droppedCorrupt = 0; this.skippedWaiting = 0; this.gaps = 0; this.lastError = '';
+    }
+    reset() { this.history = []; this.lastSeq = null; }
+    predict() {
+      const h = this.history, a = h[h.length - 1];
+      if (this.cfg.predictor === 2 && h.length >= 2) { const b = h[h.length - 2]; return a.map((x, i) => 2 * x - b[i]); }
+      return a.slice();
+    }
+    feed(p) {
+      const cfg = this.cfg, C = cfg.nChannels;
+      const crcOk = p.length >= 2 && crc8(p, p.length - 1) === p[p.length - 1];
+      if (!crcOk) {
+        this.droppedCorrupt++; this.history = []; this.lastError = 'checksum mismatch';
+        return null;
+      }
+      const key = (p[0] & 0x80) !== 0, seq = p[0] & 0x7F;
+      if (this.history.length && this.lastSeq !== null && seq !== (this.lastSeq + 1) % 128 && !key) {
+        this.gaps++; this.history = [];
+      }
+      if (!key && !this.history.length) { this.skippedWaiting++; this.lastSeq = seq; return null; }
+      let v;
+      try {
+        const br = new BitReader(p.subarray(1, p.length - 1), `stream packet ${seq}`);
+        if (key) {
+          v = [];
+          for (let i = 0; i < this.nw; i++) v.push(br.read(cfg.weightBits));
+          for (let i = this.nw; i < C; i++) v.push(br.readSE(4));
+        } else {
+          v = this.predict();
+          if (p.length > 2) for (let i = 0; i < C; i++) v[i] += br.readSE(0);
+        }
+        const top = 2 ** cfg.weightBits - 1;
+        for (let i = 0; i < this.nw; i++) {
+          if (v[i] < 0 || v[i] > top) throw new CodecError(`stream packet ${seq}: weight out of range`);
+        }
+      } catch (e) {
+        if (!(e instanceof CodecError)) throw e;
+        this.droppedCorrupt++; this.history = []; this.lastError = e.message;
+        return null;
+      }
+      this.history = (key ? [] : this.history).concat([v]).slice(-2);
+      this.lastSeq = seq; this.shown++;
+      return {seq, key, values: v};
+    }
+  }
+
+  function unpackStream(bytes) {
+    const cfg = decodeStreamHeader(bytes.subarray(0, 20));
+    const packets = [];
+    let p = 20;
+    while (p < bytes.length) {
+      const n = bytes[p];
+      if (p + 1 + n > bytes.length) throw new CodecError(`stream file: packet ${packets.length} truncated`);
+      packets.push(bytes.subarray(p + 1, p + 1 + n)); p += 1 + n;
+    }
+    return {cfg, packets};
+  }
+
+  // ---------------------------------------------------------------- the emotion rule
+  class FaceModel {
+    constructor(assets) {
+      this.a = assets; this.n = assets.n_vertices; this.R = assets.n_regions;
+      this.labels = typed(Uint8Array, assets.labels);
+      this.W = typed(Float32Array, assets.memberships);
+      this.P = typed(Float32Array, assets.ratios);
+      this.neutral = null; this.E = null;
+    }
+    setNeutral(verts) {   // E(u) = W @ region extents(u), as affect.local_dimensions
+      const n = this.n, R = this.R, lo = new Float64Array(3 * R).fill(Infinity), hi = new Float64Array(3 * R).fill(-Infinity);
+      for (let i = 0; i < n; i++) {
+        const r = this.labels[i];
+        for (let a = 0; a < 3; a++) { const x = verts[3 * i + a]; lo[3 * r + a] = Math.min(lo[3 * r + a], x); hi[3 * r + a] = Math.max(hi[3 * r + a], x); }
+      }
+      const ext = new Float64Array(3 * R);
+      for (let j = 0; j < 3 * R; j++) ext[j] = Number.isFinite(lo[j]) ? Math.max(hi[j] - lo[j], 1e-6) : 1.0;
+      this.E = new Float64Array(3 * n);
+      for (let i = 0; i < n; i++) {
+        for (let r = 0; r < R; r++) {
+          const w = this.W[i * R + r];
+          if (w) for (let a = 0; a < 3; a++) this.E[3 * i + a] += w * ext[3 * r + a];
+        }
+      }
+      this.neutral = verts;
+    }
+    animate(weights, out) {  // out[3n] = u + sum_e w_e P_e * E(u)
+      const n3 = 3 * this.n;
+      for (let j = 0; j < n3; j++) out[j] = this.neutral[j];
+      for (let e = 0; e < weights.length; e++) {
+        const w = weights[e];
+        if (!w) continue;
+        const off = e * n3;
+        for (let j = 0; j < n3; j++) out[j] += w * this.P[off + j] * this.E[j];
+      }
+      return out;
+    }
+  }
+
+  function emoticonOf(weights, assets) {
+    let best = 0;
+    for (let e = 1; e < weights.length; e++) if (weights[e] > weights[best]) best = e;
+    return weights[best] >= assets.emoticon_min_weight ? assets.emoticon_of[best] : 0;
+  }
+  const EMOJI = ['\u{1F610}', '\u{1F600}', '\u{1F61E}', '\u{1F62E}'];
+
+  // ---------------------------------------------------------------- three.js view
+  class View {
+    constructor(canvas, assets) {
+      const T = THREE;
+      this.canvas = canvas; this.assets = assets;
+      this.renderer = new T.WebGLRenderer({canvas, antialias: true, preserveDrawingBuffer: true});
+      this.renderer.setClearColor(0xffffff, 1);
+      this.scene = new T.Scene();
+      this.scene.add(new T.AmbientLight(0xffffff, 0.3 * Math.PI));
+      const sun = new T.DirectionalLight(0xffffff, 0.7 * Math.PI);
+      sun.position.set(-0.45, 0.55, 1.0);
+      this.scene.add(sun);
+      this.camera = new T.PerspectiveCamera(30, canvas.width / canvas.height, 10, 5000);
+      const n = assets.n_vertices;
+      this.positions = new Float32Array(3 * n);
+      this.work = new Float64Array(3 * n);
+      this.geometry = new T.BufferGeometry();
+      this.geometry.setIndex(new T.BufferAttribute(typed(Uint16Array, assets.faces), 1));
+      this.geometry.setAttribute('position', new T.BufferAttribute(this.positions, 3));
+      this.geometry.setAttribute('uv', new T.BufferAttribute(typed(Float32Array, assets.uvs), 2));
+      this.material = new T.MeshLambertMaterial({color: 0xc8c2bd, side: T.DoubleSide});
+      this.mesh = new T.Mesh(this.geometry, this.material);
+      this.scene.add(this.mesh);
+      this.model = new FaceModel(assets);
+      this.painted = 0;
+      this.small = document.createElement('canvas');
+      this.small.width = 40; this.small.height = 44;
+    }
+    async setAvatar(avatar) {
+      this.model.setNeutral(avatar.vertices);
+      const v = avatar.vertices, n = this.assets.n_vertices, lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+      for (let i = 0; i < n; i++) for (let a = 0; a < 3; a++) { lo[a] = Math.min(lo[a], v[3 * i + a]); hi[a] = Math.max(hi[a], v[3 * i + a]); }
+      const c = lo.map((x, a) => 0.5 * (x + hi[a]));
+      const dist = 110 / Math.tan(15 * Math.PI / 180);    // 220 mm fill the height, as workbench.rendering
+      this.camera.position.set(c[0], c[1], c[2] + dist);
+      this.camera.lookAt(c[0], c[1], c[2]);
+      this.setWeights(new Array(this.assets.emotions.length).fill(0), null);
+      const bitmap = await createImageBitmap(new Blob([avatar.textureBytes], {type: avatar.textureMime}));
+      const tex = new THREE.Texture(bitmap);
+      tex.flipY = false;                               // UV v runs down from the image top
+      tex.colorSpace = THREE.SRGBColorSpace;
+      tex.needsUpdate = true;
+      if (this.material.map) this.material.map.dispose();
+      this.material.map = tex;
+      this.material.color.set(0xffffff);
+      this.material.needsUpdate = true;
+    }
+    setWeights(weights, poseDeg) {
+      this.model.animate(weights, this.work);
+      this.positions.set(this.work);
+      this.geometry.attributes.position.needsUpdate = true;
+      this.geometry.computeVertexNormals();
+      const d = Math.PI / 180;
+      if (poseDeg) this.mesh.rotation.set(poseDeg[1] * d, poseDeg[0] * d, poseDeg[2] * d, 'YXZ');
+      else this.mesh.rotation.set(0, 0, 0, 'YXZ');
+      let s = 0;
+      for (let j = 0; j < this.work.length; j++) s += this.work[j];
+      this.vsum = s;
+    }
+    render() { this.renderer.render(this.scene, this.camera); this.painted++; }
+    canvasStats() {   // (FNV-1a hash, non-white pixels) of a 40x44 copy of the canvas
+      const g = this.small.getContext('2d', {willReadFrequently: true});
+      g.drawImage(this.canvas, 0, 0, this.small.width, this.small.height);
+      const px = g.getImageData(0, 0, this.small.width, this.small.height).data;
+      let h = 0x811C9DC5, ink = 0;
+      for (let i = 0; i < px.length; i += 4) {
+        if (px[i] + px[i + 1] + px[i + 2] < 750) ink++;
+        for (let k = 0; k < 3; k++) { h ^= px[i + k] >> 2; h = Math.imul(h, 0x01000193) >>> 0; }
+      }
+      const scale = (this.canvas.width * this.canvas.height) / (this.small.width * this.small.height);
+      return {hash: h >>> 0, inkPx: Math.round(ink * scale)};
+    }
+  }
+
+  // ---------------------------------------------------------------- player (live or offline)
+  function start(config) {
+    const assets = config.assets;
+    assets._template = typed(Float64Array, assets.template_mm);
+    const statusEl = document.getElementById('status'), emojiEl = document.getElementById('emoticon');
+    const view = new View(document.getElementById('face'), assets);
+    const nw = assets.emotions.length;
+    const st = {state: 'starting', avatarBytes: 0, streamBytes: 0, t0: performance.now(), decoder: null, cfg: null,
+                avatar: null, latest: null, rafPending: false, ws: null, connections: 0, error: ''};
+
+    function showStatus() {
+      const d = st.decoder, secs = (performance.now() - st.t0) / 1000;
+      statusEl.textContent = [
+        `mode        ${config.mode} (${st.state})`,
+        `avatar      ${st.avatarBytes} bytes` + (st.avatar ? ` (${st.avatar.width}px ${st.avatar.textureMime})` : ''),
+        `stream      ${st.streamBytes} bytes, ${(8 * st.streamBytes / 1000 / Math.max(secs, 1e-3)).toFixed(2)} kbit/s`,
+        `frames      ${d ? d.shown : 0} shown, ${d ? d.skippedWaiting : 0} waited for a keyframe, ` +
+          `${d ? d.droppedCorrupt : 0} corrupt dropped, ${d ? d.gaps : 0} gaps`,
+        `painted     ${view.painted}` + (config.mode === 'live' ? `, connections ${st.connections}` : ''),
+        st.error ? `error       ${st.error}` : '',
+      ].join('\n');
+    }
+
+    function report(msg) { if (st.ws && st.ws.readyState === 1) st.ws.send(JSON.stringify(msg)); }
+
+    function paint() {
+      st.rafPending = false;
+      const fr = st.latest;
+      if (!fr || !st.avatar) return;
+      const w = fr.values.slice(0, nw).map((x) => x / (2 ** st.cfg.weightBits - 1));
+      const pose = st.cfg.pose ? fr.values.slice(nw).map((x) => x * st.cfg.poseStep) : null;
+      view.setWeights(w, pose);
+      view.render();
+      emojiEl.textContent = EMOJI[emoticonOf(w, assets)];
+      report({t: 'painted', seq: fr.seq, values: fr.values, vsum: view.vsum, shown: st.decoder.shown});
+      if (view.painted % 10 === 1) {
+        const cs = view.canvasStats();
+        report({t: 'canvas', hash: cs.hash, ink_px: cs.inkPx, painted: view.painted});
+        console.log(`telepresence-viewer: ${st.decoder.shown} frames shown, ${cs.inkPx} px painted, hash ${cs.hash}`);
+      }
+      if (view.painted % 5 === 1) showStatus();
+    }
+
+    function onFrame(packet) {
+      st.streamBytes += packet.length;
+      const fr = st.decoder.feed(packet);
+      if (fr) {
+        st.latest = fr;
+        if (!st.rafPending) { st.rafPending = true; requestAnimationFrame(paint); }
+      }
+    }
+
+    async function onAvatar(bytes) {
+      st.avatarBytes = bytes.length;
+      const av = decodeAvatar(bytes, assets);
+      await view.setAvatar(av);
+      st.avatar = av;
+    }
+
+    function fail(e) {
+      st.error = e.message || String(e);
+      console.warn('telepresence-viewer: ' + st.error);
+      showStatus();
+    }
+
+    if (config.mode === 'offline') {
+      const {cfg, packets} = unpackStream(fromBase64(config.stream));
+      cfg.nChannels = nw + (cfg.pose ? 3 : 0);
+      st.cfg = cfg; st.decoder = new StreamDecoder(cfg, nw); st.state = 'playing';
+      onAvatar(fromBase64(config.avatar)).then(() => {
+        let i = 0;
+        setInterval(() => {
+          if (i === packets.length) { i = 0; }
+          onFrame(packets[i++]);
+        }, 1000 / cfg.fps);
+      }).catch(fail);
+      showStatus();
+      return;
+    }
+
+    let retry = 250;
+    function connect() {
+      const have = st.avatar ? `?have=${st.avatar.crc.toString(16).padStart(8, '0')}` : '';
+      const ws = new WebSocket(`ws://${location.host}/ws${have}`);
+      ws.binaryType = 'arraybuffer';
+      st.ws = ws; st.state = 'connecting';
+      let chain = Promise.resolve(), headerSeen = false;
+      ws.onopen = () => { st.connections++; st.state = 'connected'; retry = 250; showStatus(); };
+      ws.onmessage = (ev) => {
+        const bytes = new Uint8Array(ev.data);
+        if (!headerSeen) {                 // order on the wire: [avatar package], stream header, packets
+          const magic = String.fromCharCode(...bytes.subarray(0, 4));
+          if (magic === 'WBAV') { chain = chain.then(() => onAvatar(bytes)).catch(fail); return; }
+          headerSeen = true;
+          chain = chain.then(() => {
+            const cfg = decodeStreamHeader(bytes);
+            cfg.nChannels = nw + (cfg.pose ? 3 : 0);
+            st.cfg = cfg;
+            st.decoder = st.decoder ? Object.assign(st.decoder, {cfg}) : new StreamDecoder(cfg, nw);
+            st.decoder.reset();                       // a (re)joiner waits for the next keyframe
+            st.state = 'live';
+          }).catch(fail);
+          return;
+        }
+        chain = chain.then(() => onFrame(bytes)).catch(fail);
+      };
+      ws.onclose = () => {
+        st.state = `reconnecting in ${retry} ms`; showStatus();
+        setTimeout(connect, retry);
+        retry = Math.min(2 * retry, 4000);
+      };
+    }
+    connect();
+  }
+
+  global.Telepresence = {start, decodeAvatar, decodeStreamHeader, unpackStream, StreamDecoder, FaceModel, CodecError,
+                         crc32, crc8};
+})(window);
