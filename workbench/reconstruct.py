@@ -91,7 +91,8 @@ def align_template(template: Template, capture: Capture, sparse: SparseResult,
     if np.linalg.det(T.R) < 0.5:
         raise StageError("alignment", "Horn alignment is degenerate (no proper rotation)")
     centre = src.mean(0)
-    f_box = box_scale(template.vertices_mm, T, capture.calib.K_left, sparse.skin_left.box_px, centre,
+    skin = getattr(sparse.skin_left, "working", sparse.skin_left)  # the box of the working image
+    f_box = box_scale(template.vertices_mm, T, sparse.geometry.K_left, skin.box_px, centre,
                       outline=_outline(template))
     residual = np.linalg.norm(T.apply(src) - lm, axis=1)
     if sparse.metric:

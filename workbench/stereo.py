@@ -30,6 +30,7 @@ images (pixels) and to the left camera frame (points).
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -579,12 +580,8 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
     uvr_raw = wp.right.to_raw(uv_r[idx])
     col = L[np.clip(np.round(uvl_raw[:, 1]).astype(int), 0, L.shape[0] - 1),
             np.clip(np.round(uvl_raw[:, 0]).astype(int), 0, L.shape[1] - 1)]
-    raw_skins = []
-    for view, sk in ((wp.left, skin_l), (wp.right, skin_r)):
-        mask = view.mask_to_raw(sk.mask)
-        box = _raw_box(mask, config.segmentation.box_threshold) if mask.any() else (0, 0, 0, 0)
-        raw_skins.append(SkinResult(mask, box, sk.model, sk.seed_model, float(mask.mean())))
-    stats["skin_px"] = {"left": int(raw_skins[0].mask.sum()), "right": int(raw_skins[1].mask.sum())}
+    raw_skins = [sk if view.identity else RawSkin(sk, view, config.segmentation.box_threshold)
+                 for view, sk in ((wp.left, skin_l), (wp.right, skin_r))]
     lap("outputs_to_raw")
     return SparseResult(
         points_cam=X[good] @ wp.left_from_working.T, metric=geometry.metric, colors_rgb=col,
@@ -597,10 +594,38 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
     )
 
 
-def _raw_box(mask, threshold):
-    from workbench.segmentation import _box
+class RawSkin:
+    """The face mask of a working image seen in the raw image, resampled on first use.
 
-    return _box(mask, threshold)
+    Has the attributes of :class:`workbench.segmentation.SkinResult` (``mask`` and ``box_px``
+    in raw pixels); ``working`` is the SkinResult of the working image. Lazy because at 12 MP
+    the resampling costs more than the whole front end, and only the texture bake and the
+    evaluation need it.
+    """
+
+    def __init__(self, working: SkinResult, view, box_threshold: float):
+        self.working, self._view, self._box_threshold = working, view, box_threshold
+        self.model, self.seed_model = working.model, working.seed_model
+
+    @functools.cached_property
+    def mask(self) -> np.ndarray:
+        m = self._view.mask_to_raw(self.working.mask)
+        m.setflags(write=False)
+        return m
+
+    @functools.cached_property
+    def box_px(self) -> tuple[int, int, int, int]:
+        from workbench.segmentation import _box
+
+        return _box(self.mask, self._box_threshold) if self.mask.any() else (0, 0, 0, 0)
+
+    @property
+    def skin_fraction(self) -> float:
+        return self.working.skin_fraction
+
+    def to_json(self) -> dict:
+        return {**self.working.to_json(), "box_px_u0_v0_u1_v1": list(self.box_px),
+                "working_box_px_u0_v0_u1_v1": list(self.working.box_px)}
 
 
 def triangulate_raw(sparse: SparseResult, uv_left_px: np.ndarray, uv_right_px: np.ndarray) -> np.ndarray:

@@ -208,29 +208,27 @@ class WorkingView:
         return out.reshape(-1, 2)
 
     def mask_to_raw(self, mask: np.ndarray) -> np.ndarray:
-        """A working-image mask resampled to the raw image (nearest working pixel)."""
+        """A working-image mask resampled to the raw image.
+
+        The inverse map is evaluated on a raw-image grid of the working resolution (nearest
+        working pixel), which is then enlarged bilinearly to the raw size: the cost stays that
+        of the working image, not of 11 MP.
+        """
+        import cv2
+
         mask = np.asarray(mask, bool)
         if self.identity:
             return mask.copy()
-        import cv2
-
         w, h = self.raw_size_px
-        step = 8  # the map is smooth: compute it on a coarse grid, interpolate bilinearly
-        gu, gv = np.meshgrid(np.arange(0, w + step, step, dtype=np.float64),
-                             np.arange(0, h + step, step, dtype=np.float64))
-        q = self.from_raw(np.c_[gu.ravel(), gv.ravel()]).reshape(gu.shape + (2,)).astype(np.float32)
-        cols, rows = np.arange(w) / step, np.arange(h) / step  # raw pixel -> fractional coarse node
-        mu, mv = _sample(q[..., 0], cols, rows), _sample(q[..., 1], cols, rows)
-        out = cv2.remap(mask.view(np.uint8), mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return out.astype(bool)
-
-
-def _sample(grid: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Bilinear samples of ``grid`` at fractional (rows x cols) positions -> float32 (len(rows), len(cols))."""
-    import cv2
-
-    mu, mv = np.meshgrid(cols.astype(np.float32), rows.astype(np.float32))
-    return cv2.remap(grid, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        wr, hr = max(1, int(round(w * min(self.scale, 1.0)))), max(1, int(round(h * min(self.scale, 1.0))))
+        sx, sy = wr / w, hr / h
+        gu, gv = np.meshgrid((np.arange(wr) + 0.5) / sx - 0.5, (np.arange(hr) + 0.5) / sy - 0.5)
+        q = self.from_raw(np.c_[gu.ravel(), gv.ravel()]).reshape(hr, wr, 2).astype(np.float32)
+        small = cv2.remap(mask.view(np.uint8) * np.uint8(255), q[..., 0], q[..., 1], cv2.INTER_NEAREST,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if (wr, hr) == (w, h):
+            return small > 127
+        return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) > 127
 
 
 @dataclass(frozen=True, eq=False)
@@ -379,5 +377,8 @@ def make_working_pair(capture, template, config: WorkingConfig | None = None) ->
             raise StageError("landmarks", f"the views look swapped: every clicked point has a negative disparity "
                              f"(u_left - u_right = {np.round(d, 1).tolist()} px); swap left.png and right.png "
                              f"(and the landmarks' left/right) or check the rig")
-    pose_l, pose_r = face_pose_2d(key_mm, lm_l), face_pose_2d(key_mm, lm_r)
+    if views[0].identity:
+        pose_l, pose_r = poses0
+    else:
+        pose_l, pose_r = face_pose_2d(key_mm, lm_l), face_pose_2d(key_mm, lm_r)
     return WorkingPair(views[0], views[1], lm_l, lm_r, pose_l, pose_r, rig, R_w, t_w, R_l.T.copy(), face)
