@@ -236,7 +236,9 @@ def triangulate(geometry: TwoViewGeometry, uv_left_px: np.ndarray, uv_right_px: 
     uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
     if geometry.rig == "parallel":
         return _depth_parallel(geometry, uv_l, uv_r)
-    return _triangulate_linear(geometry.P_left, geometry.P_right, uv_l, uv_r)
+    k = float(np.linalg.norm(geometry.t_right_from_left))  # solve at unit baseline (DLT conditioning)
+    P_r = geometry.K_right @ np.c_[geometry.R_right_from_left, geometry.t_right_from_left / k]
+    return _triangulate_linear(geometry.P_left, P_r, uv_l, uv_r) * k
 
 
 def _project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -553,9 +555,12 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
             raise StageError("stereo", f"no decomposition of E puts more than {n_front} of {len(uv_lk)} points in "
                              "front of both cameras; F is unreliable, check the matches (matches.json)")
         metric = baseline is not None  # the user measured how far the camera moved
-        geometry = TwoViewGeometry(wp.left.K, wp.right.K, R, t * (baseline if metric else 1.0), "general", metric)
-        X = _triangulate_linear(geometry.P_left, geometry.P_right, uv_lk, uv_rk)
-        X_paper = _depth_paper(geometry, uv_lk, uv_rk)
+        unit = TwoViewGeometry(wp.left.K, wp.right.K, R, t, "general", False)
+        # triangulate at unit baseline, then scale: the DLT's algebraic error is not scale-invariant
+        k = baseline if metric else 1.0
+        X = _triangulate_linear(unit.P_left, unit.P_right, uv_lk, uv_rk) * k
+        X_paper = _depth_paper(unit, uv_lk, uv_rk) * k
+        geometry = TwoViewGeometry(wp.left.K, wp.right.K, R, t * k, "general", metric)
         dz = np.abs(X_paper[:, 2] - X[:, 2])
         unit = "mm" if metric else "unit_baseline"
         depth_comparison = {

@@ -343,7 +343,7 @@ def make_working_pair(capture, template, config: WorkingConfig | None = None) ->
     R_w = t_w = None
     if calib.rig == "calibrated":
         R1, R2, P1, P2, *_ = cv2.stereoRectify(calib.K_left, calib.dist_left, calib.K_right, calib.dist_right,
-                                               (w, h), calib.R_right_from_left, calib.t_right_from_left_mm,
+                                               (w, h), np.asarray(calib.R_right_from_left, np.float64), np.asarray(calib.t_right_from_left_mm, np.float64).reshape(3, 1),
                                                flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1)
         R_l, R_r = R1, R2
         K_l0 = K_r0 = P1[:3, :3].copy()
