@@ -37,7 +37,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
     capture = io.read_capture(capture_dir)
     t0 = time.perf_counter()
     rec = reconstruct(capture, config)
-    params = params_json(rec, capture, config)
+    params = params_json(rec, capture, config, out_dir)
     timings = dict(rec.timings_s)
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in RESULT_FILES:  # a stale result must not pass for this run's

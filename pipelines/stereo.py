@@ -56,9 +56,9 @@ def _matches_json(result) -> dict:
     }
 
 
-def _stereo_json(capture, result, config) -> dict:
+def _stereo_json(capture, result, config, out_dir: Path) -> dict:
     return {
-        "capture": str(capture.path),
+        "capture": os.path.relpath(os.path.abspath(capture.path), os.path.abspath(out_dir)),  # no absolute paths
         "rig": capture.calib.rig,
         "units": ("mm, left-camera frame" if result.metric else
                   "unit baseline (|T| = 1), left-camera frame: the scale of a general pair is unknown; "
@@ -99,7 +99,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation") -> Path:
     try:
         io.write_ply_points(tmp / "sparse.ply", result.points_cam, result.colors_rgb)
         io.write_json(tmp / "matches.json", _matches_json(result))
-        io.write_json(tmp / "stereo.json", _stereo_json(capture, result, config))
+        io.write_json(tmp / "stereo.json", _stereo_json(capture, result, config, out_dir))
         from workbench.report_pages import stereo_page
 
         page = stereo_page(tmp, capture, result, dataclasses.asdict(config))

@@ -176,14 +176,21 @@ def _rescaled(fit: FitResult, c: float) -> FitResult:
                                cam_from_template=Similarity(T.R, T.t * c, T.scale * c))
 
 
-def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig) -> dict:
-    """The ``params.json`` document of a reconstruction."""
+def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig, out_dir=None) -> dict:
+    """The ``params.json`` document of a reconstruction.
+
+    ``capture_dir`` is the capture folder relative to ``out_dir`` (the folder params.json goes
+    to), so that no absolute path of this machine is written and a moved pair of folders still
+    resolves; without ``out_dir`` it is the capture folder's name.
+    """
     import dataclasses
+    import os
 
     fit = rec.fit
     last = fit.history[-1]
     return {
-        "capture_dir": str(capture.path),
+        "capture_dir": (os.path.relpath(os.path.abspath(capture.path), os.path.abspath(out_dir))
+                        if out_dir is not None else capture.path.name),
         "template": rec.template.variant,
         "fit_mode": fit.mode,
         "units": "mm",
