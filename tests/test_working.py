@@ -95,7 +95,7 @@ def test_face_region_holds_the_clicks_and_not_the_neck(template):
 @pytest.mark.parametrize("factor", [0.75, 2.0, 6.0])
 def test_resolution_independence(factor):
     """The same capture at another resolution gives the same face (measured on the bundled
-    sample: rigid scan-to-mesh median 0.16-0.2 mm at x0.75, x2, x6, as at x1)."""
+    sample: rigid scan-to-mesh median 0.14-0.2 mm at x0.75, x2, x6, as at x1)."""
     from workbench.evaluation import read_ground_truth
     from workbench.scan_eval import read_gt_five_points, scan_to_mesh
 
@@ -144,3 +144,38 @@ def test_calibration_reads_calibrated_and_general_baseline(tmp_path):
     (tmp_path / "g.json").write_text(json.dumps(d))
     with pytest.raises(io.CaptureError, match="positive distance"):
         io.read_calibration(tmp_path / "g.json")
+
+
+def _camera_effects(rgb, gain=1.0, cast_rgb=(1.0, 1.0, 1.0), noise=0.0, blur=0.0, jpeg=None, seed=0):
+    """One view's camera effects in the stereo_hard_dev order: blur -> gain x cast -> noise -> 8 bit -> JPEG."""
+    import cv2
+
+    img = rgb.astype(np.float64)
+    if blur > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    img = img * gain * np.asarray(cast_rgb)
+    img = img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+    img = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    if jpeg:
+        ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, jpeg])
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy()
+    return img
+
+
+@pytest.mark.slow
+def test_photometric_differences_between_the_views():
+    """Gain 0.8 / 1.2, a few percent of colour cast each way, noise sigma 3, defocus 1.1 px in
+    one view only and JPEG quality 75: the skin model adapts per view and NCC ignores gain and
+    offset (measured on the bundled sample: rigid median 0.25 mm, p90 0.74; clean 0.14, p90 0.43)."""
+    from workbench.evaluation import read_ground_truth
+    from workbench.scan_eval import read_gt_five_points, scan_to_mesh
+
+    cap = io.read_capture(SAMPLE / "capture")
+    L = _camera_effects(cap.left_rgb, 0.8, (0.96, 1.0, 1.04), 3.0, 0.0, 75, seed=1)
+    R = _camera_effects(cap.right_rgb, 1.2, (1.05, 1.0, 0.95), 3.0, 1.1, 75, seed=2)
+    rec = reconstruct(dataclasses.replace(cap, left_rgb=L, right_rgb=R), build_config())
+    gt = read_ground_truth(SAMPLE)
+    e = scan_to_mesh(gt.mesh_vertices_mm, read_gt_five_points(SAMPLE)["nose_tip"], rec.vertices_cam_mm,
+                     rec.template.faces)
+    assert e["rigid"]["median"] < 0.4 and e["as_is"]["median"] < 0.6
+    assert len(rec.points_cam_mm) > 250
