@@ -179,6 +179,8 @@ class StreamConfig:
             raise ValueError(f"pose_step_deg must be in (0, 10]; got {self.pose_step_deg}")
         if self.predictor not in (1, 2):
             raise ValueError(f"predictor must be 1 or 2; got {self.predictor}")
+        # the header carries the step as float32: both ends use that value
+        object.__setattr__(self, "pose_step_deg", float(np.float32(self.pose_step_deg)))
 
     @property
     def n_channels(self) -> int:
@@ -1190,6 +1192,8 @@ class _Client:
         self.sent: dict = {}             # seq -> (monotonic send time, frame number, values)
         self.frames_sent = 0
         self.bytes_sent = 0
+        self.first_frame: int | None = None    # number of the first packet it got (a keyframe)
+        self.avatar_sent = False
 
     def send(self, payload: bytes, opcode: int = 0x2) -> None:
         msg = websocket_frame(payload, opcode)
@@ -1221,6 +1225,7 @@ class LiveServer:
         self.header = encode_stream_header(config)
         self.host, self.port = host, port
         self.clients: dict = {}
+        self.history: list = []           # every client so far: id, first frame, avatar sent, frames
         self.connections = 0
         self.latencies_s: list = []
         self.reports: list = []           # every JSON message a client sent, with its client id
@@ -1270,6 +1275,8 @@ class LiveServer:
             return {
                 "connections": self.connections, "clients_now": len(self.clients),
                 "frames_produced": self.frames_produced, "painted_acks": len(lat),
+                "avatar_sends": sum(c.avatar_sent for c in self.history),
+                "first_frames": [c.first_frame for c in self.history],
                 "latency_ms": ({"median": 1000 * lat[len(lat) // 2], "p90": 1000 * lat[int(0.9 * (len(lat) - 1))],
                                 "max": 1000 * lat[-1], "min": 1000 * lat[0]} if lat else None),
             }
@@ -1318,6 +1325,8 @@ class LiveServer:
                 if c.writer.transport.get_write_buffer_size() > _MAX_BUFFERED:
                     c.writer.transport.abort()
                     continue
+                if c.first_frame is None:
+                    c.first_frame = i
                 c.sent[packet[0] & 0x7F] = (now, i, tuple(int(x) for x in v))
                 c.frames_sent += 1
                 c.send(packet)
@@ -1374,6 +1383,7 @@ class LiveServer:
         client.send(self.header)
         with self._lock:
             self.clients[client.id] = client
+            self.history.append(client)
         client.avatar_sent = resend
         log.info("telepresence: client %d connected (avatar %s)", client.id,
                  f"{len(self.avatar)} bytes sent" if resend else "cached by the client, not sent")

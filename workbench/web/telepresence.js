@@ -256,7 +256,7 @@
       this.small = document.createElement('canvas');
       this.small.width = 40; this.small.height = 44;
     }
-    async setAvatar(avatar) {
+    setAvatar(avatar) {   // geometry now; the texture decodes in the background (returns its promise)
       this.model.setNeutral(avatar.vertices);
       const v = avatar.vertices, n = this.assets.n_vertices, lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
       for (let i = 0; i < n; i++) for (let a = 0; a < 3; a++) { lo[a] = Math.min(lo[a], v[3 * i + a]); hi[a] = Math.max(hi[a], v[3 * i + a]); }
@@ -265,15 +265,24 @@
       this.camera.position.set(c[0], c[1], c[2] + dist);
       this.camera.lookAt(c[0], c[1], c[2]);
       this.setWeights(new Array(this.assets.emotions.length).fill(0), null);
-      const bitmap = await createImageBitmap(new Blob([avatar.textureBytes], {type: avatar.textureMime}));
-      const tex = new THREE.Texture(bitmap);
-      tex.flipY = false;                               // UV v runs down from the image top
-      tex.colorSpace = THREE.SRGBColorSpace;
-      tex.needsUpdate = true;
-      if (this.material.map) this.material.map.dispose();
-      this.material.map = tex;
-      this.material.color.set(0xffffff);
-      this.material.needsUpdate = true;
+      const img = new Image();
+      const url = URL.createObjectURL(new Blob([avatar.textureBytes], {type: avatar.textureMime}));
+      return new Promise((resolve, reject) => {
+        img.onload = () => {
+          URL.revokeObjectURL(url);
+          const tex = new THREE.Texture(img);
+          tex.flipY = false;                             // UV v runs down from the image top
+          tex.colorSpace = THREE.SRGBColorSpace;
+          tex.needsUpdate = true;
+          if (this.material.map) this.material.map.dispose();
+          this.material.map = tex;
+          this.material.color.set(0xffffff);
+          this.material.needsUpdate = true;
+          resolve();
+        };
+        img.onerror = () => reject(new CodecError(`avatar package: the ${avatar.textureMime} texture does not decode`));
+        img.src = url;
+      });
     }
     setWeights(weights, poseDeg) {
       this.model.animate(weights, this.work);
@@ -340,7 +349,7 @@
       if (view.painted % 10 === 1) {
         const cs = view.canvasStats();
         report({t: 'canvas', hash: cs.hash, ink_px: cs.inkPx, painted: view.painted});
-        console.log(`telepresence-viewer: ${st.decoder.shown} frames shown, ${cs.inkPx} px painted, hash ${cs.hash}`);
+        console.log(`telepresence-viewer: ${st.decoder.shown} frames shown, ${cs.inkPx} px painted, hash ${cs.hash}, textured ${st.textured ? 1 : 0}`);
       }
       if (view.painted % 5 === 1) showStatus();
     }
@@ -350,15 +359,20 @@
       const fr = st.decoder.feed(packet);
       if (fr) {
         st.latest = fr;
-        if (!st.rafPending) { st.rafPending = true; requestAnimationFrame(paint); }
+        requestPaint();
+        if (st.decoder.shown % 50 === 0) console.log(`telepresence-viewer: ${st.decoder.shown} frames shown`);
       }
     }
 
-    async function onAvatar(bytes) {
+    function onAvatar(bytes) {
       st.avatarBytes = bytes.length;
       const av = decodeAvatar(bytes, assets);
-      await view.setAvatar(av);
       st.avatar = av;
+      view.setAvatar(av).then(() => { st.textured = true; if (st.latest) requestPaint(); }).catch(fail);
+    }
+
+    function requestPaint() {
+      if (!st.rafPending) { st.rafPending = true; requestAnimationFrame(paint); }
     }
 
     function fail(e) {
@@ -371,13 +385,12 @@
       const {cfg, packets} = unpackStream(fromBase64(config.stream));
       cfg.nChannels = nw + (cfg.pose ? 3 : 0);
       st.cfg = cfg; st.decoder = new StreamDecoder(cfg, nw); st.state = 'playing';
-      onAvatar(fromBase64(config.avatar)).then(() => {
-        let i = 0;
-        setInterval(() => {
-          if (i === packets.length) { i = 0; }
-          onFrame(packets[i++]);
-        }, 1000 / cfg.fps);
-      }).catch(fail);
+      try { onAvatar(fromBase64(config.avatar)); } catch (e) { fail(e); return; }
+      let i = 0;
+      setInterval(() => {
+        if (i === packets.length) i = 0;
+        onFrame(packets[i++]);
+      }, 1000 / cfg.fps);
       showStatus();
       return;
     }
