@@ -176,24 +176,24 @@ def _bar_chart_svg(rows, title: str) -> str:
     vals = [max(r["kbit_s"], 1e-4) for r in rows]
     lo = math.floor(math.log10(min(vals))) if vals else -4
     hi = math.ceil(math.log10(max(vals))) if vals else 3
-    W, left, bar, gap = 760, 250, 26, 12
-    H = 40 + len(rows) * (bar + gap) + 30
+    W, left, right, bar, gap = 820, 200, 120, 26, 12
+    H = 40 + len(rows) * (bar + gap) + 44
     span = max(hi - lo, 1)
-    x = lambda v: left + (W - left - 30) * (math.log10(v) - lo) / span  # noqa: E731
+    x = lambda v: left + (W - left - right) * (math.log10(v) - lo) / span  # noqa: E731
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" '
              f'font-size="12"><text x="{left}" y="16" font-weight="bold">{html.escape(title)}</text>']
     for e in range(lo, hi + 1):
         xe = x(10.0 ** e)
-        parts.append(f'<line x1="{xe:.1f}" y1="28" x2="{xe:.1f}" y2="{H - 24}" stroke="#ddd"/>'
-                     f'<text x="{xe:.1f}" y="{H - 8}" text-anchor="middle">{10.0 ** e:g}</text>')
-    colours = ["#7a9", "#48c", "#48c", "#c64", "#c64", "#c64"]
+        parts.append(f'<line x1="{xe:.1f}" y1="28" x2="{xe:.1f}" y2="{H - 38}" stroke="#ddd"/>'
+                     f'<text x="{xe:.1f}" y="{H - 24}" text-anchor="middle">{10.0 ** e:g}</text>')
+    colours = {"1": "#7a9", "2": "#48c", "3": "#c64"}                # by display level
     for i, (r, v) in enumerate(zip(rows, vals)):
         y = 36 + i * (bar + gap)
         parts.append(f'<text x="{left - 8}" y="{y + bar / 2 + 4:.1f}" text-anchor="end">{html.escape(r["level"])}</text>'
                      f'<rect x="{left}" y="{y}" width="{max(x(v) - left, 1):.1f}" height="{bar}" '
-                     f'fill="{colours[i % len(colours)]}"/>'
+                     f'fill="{colours.get(r["level"][:1], "#888")}"/>'
                      f'<text x="{x(v) + 6:.1f}" y="{y + bar / 2 + 4:.1f}">{v:.3g} kbit/s</text>')
-    parts.append(f'<text x="{(left + W) / 2:.0f}" y="{H - 8 + 0}" text-anchor="middle" dy="-12" fill="#666">'
+    parts.append(f'<text x="{(left + W - right) / 2:.0f}" y="{H - 6}" text-anchor="middle" fill="#666">'
                  'kbit/s (log scale)</text></svg>')
     return "".join(parts)
 

@@ -430,3 +430,63 @@ def test_pipeline_bad_input_names_the_file(repo_root, tmp_path, template, sim, f
     (rdir / "params.json").write_text("{}")
     r = _pipeline(repo_root, rdir, "--out", tmp_path / "o")
     assert r.returncode == 1 and "params.json: needs 'template'" in r.stderr
+
+
+NODE = shutil.which("node")
+
+_NODE_SCRIPT = r"""
+const fs = require('fs'), vm = require('vm');
+globalThis.window = globalThis;
+vm.runInThisContext(fs.readFileSync(process.argv[2], 'utf8'));
+const T = window.Telepresence, inp = JSON.parse(fs.readFileSync(0, 'utf8'));
+const b = (s) => Uint8Array.from(Buffer.from(s, 'base64'));
+const assets = inp.assets;
+assets._template = new Float64Array(b(assets.template_mm).buffer);
+const out = {};
+const av = T.decodeAvatar(b(inp.avatar), assets);
+out.vertices = Array.from(av.vertices);
+out.texture_bytes = av.textureBytes.length;
+for (const [name, data] of Object.entries(inp.bad_avatars)) {
+  try { T.decodeAvatar(b(data), assets); out[name] = 'accepted'; } catch (e) { out[name] = e.message; }
+}
+const {cfg, packets} = T.unpackStream(b(inp.stream));
+cfg.nChannels = 6 + (cfg.pose ? 3 : 0);
+const dec = new T.StreamDecoder(cfg, 6);
+out.values = packets.map((p) => { const f = dec.feed(p); return f ? f.values : null; });
+out.dropped = dec.droppedCorrupt; out.gaps = dec.gaps;
+try { T.unpackStream(b(inp.stream).subarray(0, inp.truncate_at)); out.truncated = 'accepted'; }
+catch (e) { out.truncated = e.message; }
+process.stdout.write(JSON.stringify(out));
+"""
+
+
+@pytest.mark.skipif(NODE is None, reason="node is not installed")
+def test_browser_decoder_matches_python_decoder(model, face, texture, tmp_path):
+    """workbench/web/telepresence.js decodes the same bytes to the same numbers and rejects the same defects."""
+    pkg = tp.encode_avatar(face[0], texture, model, tp.AvatarConfig(texture_size_px=64))
+    cfg = tp.StreamConfig(keyframe_interval=10)
+    q, packets = _scripted_packets(cfg)
+    packets = list(packets)
+    bad = bytearray(packets[13])
+    bad[-2] ^= 0x04
+    packets[13] = bytes(bad)
+    stream = tp.pack_stream(cfg, packets)
+    flipped = bytearray(pkg)
+    flipped[len(pkg) // 2] ^= 1
+    b64 = lambda x: base64.b64encode(bytes(x)).decode()  # noqa: E731
+    inp = {"assets": tp.viewer_assets(model), "avatar": b64(pkg), "stream": b64(stream), "truncate_at": len(stream) - 2,
+           "bad_avatars": {"corrupt": b64(flipped), "truncated": b64(pkg[:200] + pkg[-4:]), "magic": b64(b"XXXX" + pkg[4:])}}
+    script = tmp_path / "check.js"
+    script.write_text(_NODE_SCRIPT)
+    r = subprocess.run([NODE, str(script), str(tp.WEB_DIR / "telepresence.js")], input=json.dumps(inp),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    py = tp.decode_avatar(pkg, model)
+    assert np.abs(np.array(out["vertices"]).reshape(-1, 3) - py.vertices_mm).max() < 1e-9
+    assert out["texture_bytes"] == len(py.texture_bytes)
+    assert "checksum mismatch" in out["corrupt"] and "truncated" in out["truncated"] and "WBAV" in out["magic"]
+    vals, dec = tp.decode_frames(cfg, packets)
+    js = [v if v is not None else [-1] * cfg.n_channels for v in out["values"]]
+    assert np.array_equal(np.array(js), vals)                 # same frames shown, same values, same drops
+    assert out["dropped"] == dec.dropped_corrupt == 1 and "truncated" in out["truncated"]
