@@ -105,14 +105,6 @@ def test_sphere_mean_curvature_is_inverse_radius():
     assert q["mean_curvature_std"] < 0.1 / 50.0
 
 
-def test_point_to_unit_square_distances():
-    v, f = unit_square()
-    points = [[0.5, 0.5, 2.0], [2.0, 0.5, 0.0], [2.0, 2.0, 0.0], [2.0, 2.0, 1.0],
-              [0.3, 0.4, 0.0], [-1.0, 0.5, -1.0]]
-    want = [2.0, 1.0, np.sqrt(2), np.sqrt(3), 0.0, np.sqrt(2)]
-    np.testing.assert_allclose(quality.scan_to_mesh_mm(points, v, f), want, atol=1e-6)
-
-
 def test_hausdorff_parallel_planes_equals_offset():
     d = 3.25
     va, fa = grid(k=6, size=100.0)
@@ -153,9 +145,5 @@ def test_rejects_bad_faces(faces, match):
 
 def test_rejects_bad_inputs_named():
     v, f = unit_square()
-    with pytest.raises(ValueError, match=r"scan_points must have shape \(n, 3\)"):
-        quality.scan_to_mesh_mm(np.zeros((3, 2)), v, f)
-    with pytest.raises(ValueError, match=r"mesh_faces indices"):
-        quality.scan_to_mesh_mm(np.zeros((3, 3)), v, f + 10)
     with pytest.raises(ValueError, match=r"before must be a \(vertices, faces\) pair"):
         quality.compare(v, (v, f))

@@ -330,7 +330,8 @@ def _scan_to_mesh(truth: _Truth, vertices_mm: np.ndarray, faces: np.ndarray) -> 
     distance functions), unrolled to keep the distances for the histogram; the test suite
     checks that both agree.
     """
-    from .scan_eval import NOW_RADIUS_MM, align_scan_to_mesh, point_to_surface_mm
+    from .closest import point_to_surface_mm
+    from .scan_eval import NOW_RADIUS_MM, align_scan_to_mesh
 
     G = truth.gt.mesh_vertices_mm
     tip = truth.five_points_mm[2]  # nose tip (io.KEY_POINT_NAMES order)
@@ -354,7 +355,8 @@ def _sparse_errors(truth: _Truth, rec) -> dict:
     similarity that maps the triangulated key points onto the true five points, refined by
     trimmed ICP of the points onto the true surface (evaluation only), i.e. shape error.
     """
-    from .scan_eval import align_scan_to_mesh, point_to_surface_mm
+    from .closest import point_to_surface_mm
+    from .scan_eval import align_scan_to_mesh
 
     gv, gf = truth.gt.mesh_vertices_mm, truth.gt.mesh_faces
     pts = np.asarray(rec.points_cam_mm, float)

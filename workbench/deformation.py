@@ -281,9 +281,9 @@ def _refine_similarity_point_to_plane(T: Similarity, src, n_t, dst, kp_src, kp_d
 
 def _closest_on_mesh(verts, faces, pts):
     """Closest surface point of each query: (points (k,3), face ids (k,), barycentrics (k,3))."""
-    from .closest import MeshDistance
+    from .closest import MeshScene
 
-    r = MeshDistance(verts, faces).query(pts)
+    r = MeshScene(verts, faces).closest(pts)
     return r.points, r.face_ids, r.barycentric
 
 

@@ -157,7 +157,8 @@ def match_errors_px(gt: GroundTruth, uv_left_px: np.ndarray, uv_right_px: np.nda
 
 
 def surface_distance_mm(gt: GroundTruth, points_mm: np.ndarray) -> np.ndarray:
-    """(n,) unsigned distance of each point to the ``gt/mesh.ply`` surface, mm."""
+    """(n,) unsigned distance of each point to the ``gt/mesh.ply`` surface, mm (exact,
+    :func:`workbench.closest.point_to_surface_mm`)."""
     from .closest import point_to_surface_mm
 
     pts = _checks.as_array(points_mm, "points_mm", (-1, 3))

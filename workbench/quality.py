@@ -23,8 +23,9 @@ mean curvature
     deviation over vertices and the mean ``|H_i - H_j|`` over edges between interior
     vertices.
 surface distance
-    Exact point-to-triangle distance (:mod:`workbench.closest`, float64; Open3D's
-    RaycastingScene is avoided because it stalls later renders in the same process). Mesh-to-mesh distances sample the source at its vertices,
+    Exact point-to-triangle distance, :func:`workbench.closest.point_to_surface_mm` (the
+    workbench's one distance function: Open3D's Embree scene picks the triangle, the distance
+    is float64). Mesh-to-mesh distances sample the source at its vertices,
     edge midpoints and face centroids; the symmetric Hausdorff distance is the larger of
     the two directed maxima.
 """
@@ -276,41 +277,6 @@ def mean_curvature(vertices, faces) -> np.ndarray:
     return curvature
 
 
-def scan_to_mesh_mm(scan_points, mesh_vertices, mesh_faces) -> np.ndarray:
-    """Distance from each scan point to the nearest point of a triangle surface.
-
-    Parameters
-    ----------
-    scan_points : (k, 3) float
-        Points, millimetres, in the frame of the mesh.
-    mesh_vertices : (n, 3) float
-        Millimetres.
-    mesh_faces : (m, 3) int
-        0-based triangles.
-
-    Returns
-    -------
-    (k,) float64
-        Unsigned point-to-surface distances, millimetres (float32 precision relative to
-        the mesh size: about 1e-5 mm for a face).
-
-    Raises
-    ------
-    ValueError
-        If an array is malformed (message names the argument).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
-    >>> scan_to_mesh_mm([[0.2, 0.2, 3.0]], v, [[0, 1, 2]]).round(6).tolist()
-    [3.0]
-    """
-    points = _checks.as_array(scan_points, "scan_points", (-1, 3))
-    vertices, faces = _check_mesh(mesh_vertices, mesh_faces, "mesh_vertices", "mesh_faces")
-    return _point_to_surface(points, vertices, faces)
-
-
 def surface_distance(a_vertices, a_faces, b_vertices, b_faces) -> SurfaceDistance:
     """Directed and symmetric (Hausdorff) distances between two triangle surfaces.
 
@@ -338,8 +304,10 @@ def surface_distance(a_vertices, a_faces, b_vertices, b_faces) -> SurfaceDistanc
     """
     a_vertices, a_faces = _check_mesh(a_vertices, a_faces, "a_vertices", "a_faces")
     b_vertices, b_faces = _check_mesh(b_vertices, b_faces, "b_vertices", "b_faces")
-    d_ab = _point_to_surface(_samples(a_vertices, a_faces), b_vertices, b_faces)
-    d_ba = _point_to_surface(_samples(b_vertices, b_faces), a_vertices, a_faces)
+    from .closest import point_to_surface_mm
+
+    d_ab = point_to_surface_mm(_samples(a_vertices, a_faces), b_vertices, b_faces)
+    d_ba = point_to_surface_mm(_samples(b_vertices, b_faces), a_vertices, a_faces)
     return SurfaceDistance(hausdorff=float(max(d_ab.max(), d_ba.max())),
                            mean_a_to_b=float(d_ab.mean()), mean_b_to_a=float(d_ba.mean()),
                            max_a_to_b=float(d_ab.max()), max_b_to_a=float(d_ba.max()))
@@ -385,9 +353,3 @@ def _samples(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     centroids = vertices[faces].mean(axis=1)                        # (m, 3)
     used = np.unique(faces)
     return np.vstack([vertices[used], mids, centroids])
-
-
-def _point_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    from .closest import point_to_surface_mm
-
-    return point_to_surface_mm(points, vertices, faces)

@@ -9,15 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from . import _checks
+from .closest import MeshScene, point_to_surface_mm
 
 NOW_RADIUS_MM = 95.0
-
-
-def point_to_surface_mm(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(k,) distance of each point to the triangle surface (vertices, faces)."""
-    from .closest import point_to_surface_mm as _p2s
-
-    return _p2s(points, vertices, faces)
 
 
 def _umeyama(src, dst, with_scale):
@@ -42,9 +36,7 @@ def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     ``with_scale`` the scale is then taken from the landmarks and ICP stays rigid, because a free
     scale in ICP shrinks the scan into a prediction that covers more of the head than the scan.
     """
-    from .closest import MeshDistance
-
-    scene = MeshDistance(vertices, faces)
+    scene = MeshScene(vertices, faces)
     x = np.asarray(scan, float).copy()
     if init_pairs is not None:
         s0, R0, t0 = _umeyama(np.asarray(init_pairs[0], float), np.asarray(init_pairs[1], float), with_scale)
@@ -52,7 +44,7 @@ def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray
         with_scale = False
     prev = np.inf
     for _ in range(iterations):
-        y = scene.query(x).points
+        y = scene.closest(x).points
         d = np.linalg.norm(x - y, axis=1)
         keep = d <= np.quantile(d, trim)
         s, R, t = _umeyama(x[keep], y[keep], with_scale)
