@@ -114,9 +114,10 @@ def test_render_view_tiny_triangle_exact_depth():
     assert view.coverage[12, 16] == 1.0 and not view.mask[0, 0]
 
 
-def test_render_config_rejects_even_supersampling():
-    with pytest.raises(ValueError, match="supersampling"):
-        sy.RenderConfig(supersampling=2)
+def test_render_config_rejects_bad_supersampling():
+    for bad in (0, 2.0, -3):
+        with pytest.raises(ValueError, match="supersampling"):
+            sy.RenderConfig(supersampling=bad)
     with pytest.raises(ValueError, match="wall_style"):
         sy.Scene(wall_style="bricks")
 
