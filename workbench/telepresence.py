@@ -339,11 +339,15 @@ class ReceiverModel:
 
 
 def _memberships(faces: np.ndarray, labels: np.ndarray, n: int, n_regions: int) -> np.ndarray:
-    from . import affect
+    """As ``affect.local_dimensions``' W: one-hot regions, three rounds of one-ring averaging
+    (the test checks that both give the same dimensions)."""
+    import scipy.sparse as sp
 
     W = np.zeros((n, n_regions))
     W[np.arange(n), labels] = 1.0
-    A = affect._neighbours(faces, n)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), (n, n)).tocsr()
+    A.data[:] = 1.0                                                    # (n, n) vertex adjacency
     deg = np.asarray(A.sum(1)).ravel()
     for _ in range(_SMOOTH_ROUNDS):
         W = 0.5 * W + 0.5 * (A @ W) / np.maximum(deg, 1)[:, None]
@@ -999,8 +1003,16 @@ def _render_numpy(vertices, faces, uvs, texture, cam) -> np.ndarray:
     wgt = bary[cov] / z[fk]
     wgt /= wgt.sum(1, keepdims=True)
     uv = np.einsum("kj,kjc->kc", wgt, uvs[fk])
+    import cv2
+
     S_h, S_w = texture.shape[:2]
-    albedo = texturing._bilinear(texture, uv * [S_w, S_h] - 0.5)
+    k = len(uv)
+    rows = max(1, -(-k // 1024))                                       # remap wants map sides < 32767
+    maps = np.zeros((rows * 1024, 2), np.float32)
+    maps[:k] = uv * [S_w, S_h] - 0.5                                   # texel centres at integers
+    maps = maps.reshape(rows, 1024, 2)
+    albedo = cv2.remap(texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)[:k].astype(np.float64)
     e1, e2 = vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
     fn = np.cross(e1, e2)
     vn = np.zeros_like(vertices)
