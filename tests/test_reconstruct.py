@@ -69,9 +69,10 @@ def test_pipeline_writes_outputs(repo_root, sample, tmp_path):
 def test_pipeline_fails_cleanly_without_a_face(repo_root, sample, tmp_path):
     cap = tmp_path / "cap"
     shutil.copytree(sample / "capture", cap)
-    grey = np.full((480, 640, 3), (90, 110, 140), np.uint8)   # a blue-grey wall, no skin
-    io.write_image_rgb(cap / "left.png", grey)
-    io.write_image_rgb(cap / "right.png", grey)
+    for seed, name in enumerate(("left.png", "right.png")):   # a blue-grey wall with sensor noise, no skin
+        rng = np.random.default_rng(seed)
+        io.write_image_rgb(cap / name, np.clip(np.array([90, 110, 140]) + rng.normal(0, 2, (480, 640, 3)), 0, 255)
+                           .astype(np.uint8))
     out = tmp_path / "out"
     out.mkdir()
     (out / "face.ply").write_text("stale result of an earlier run")

@@ -76,6 +76,12 @@ def test_rejects_images_of_different_sizes():
         stereo.reconstruct_sparse(cap)
 
 
+def _noisy_wall(seed, shape=(240, 320, 3)):
+    """A blue wall with sensor noise: two of them are two different views of no face."""
+    rng = np.random.default_rng(seed)
+    return np.clip(np.array([60, 90, 160]) + rng.normal(0, 2, shape), 0, 255).astype(np.uint8)
+
+
 def _frontal_clicks(width, height, px_per_mm=1.55):
     """The template's five key points seen frontally, centred: plausible clicks."""
     from workbench.template import load_template
@@ -86,8 +92,7 @@ def _frontal_clicks(width, height, px_per_mm=1.55):
 
 
 def test_rejects_no_skin():
-    wall = np.full((240, 320, 3), (60, 90, 160), np.uint8)
-    cap = _capture(wall, wall)
+    cap = _capture(_noisy_wall(1), _noisy_wall(2))
     lm = _frontal_clicks(320, 240)
     object.__setattr__(cap, "landmarks_left_px", lm)
     object.__setattr__(cap, "landmarks_right_px", lm - [20, 0])
@@ -96,8 +101,7 @@ def test_rejects_no_skin():
 
 
 def test_rejects_clicks_that_fit_no_face():
-    wall = np.full((240, 320, 3), (60, 90, 160), np.uint8)
-    cap = _capture(wall, wall)
+    cap = _capture(_noisy_wall(1), _noisy_wall(2))
     lm = _frontal_clicks(320, 240)
     object.__setattr__(cap, "landmarks_left_px", lm[[2, 1, 0, 4, 3]])  # names mixed up
     object.__setattr__(cap, "landmarks_right_px", lm - [20, 0])
@@ -130,11 +134,8 @@ def test_pipeline_outputs_and_failure(tmp_path):
     assert 'src="fig2_skin.png"' in page and 'src="fig3_matches.png"' in page
     # a capture with no face: non-zero exit, message, nothing written
     bad = tmp_path / "bad"
-    wall = np.full((120, 160, 3), (60, 90, 160), np.uint8)
-    cap = _capture(wall, wall)
-    wall = np.full((240, 320, 3), (60, 90, 160), np.uint8)
-    cap = _capture(wall, wall)
-    io.write_capture(bad, wall, wall, cap.calib, _frontal_clicks(320, 240), _frontal_clicks(320, 240) - [20, 0])
+    cap = _capture(_noisy_wall(1), _noisy_wall(2))
+    io.write_capture(bad, cap.left_rgb, cap.right_rgb, cap.calib, _frontal_clicks(320, 240), _frontal_clicks(320, 240) - [20, 0])
     out2 = tmp_path / "out2"
     r = subprocess.run([sys.executable, str(REPO / "pipelines" / "stereo.py"), str(bad), "--out", str(out2)],
                        capture_output=True, text=True)

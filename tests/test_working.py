@@ -179,3 +179,13 @@ def test_photometric_differences_between_the_views():
                      rec.template.faces)
     assert e["rigid"]["median"] < 0.4 and e["as_is"]["median"] < 0.6
     assert len(rec.points_cam_mm) > 250
+
+
+def test_identical_and_greyscale_views_are_named(template):
+    cap = io.read_capture(SAMPLE / "capture")
+    with pytest.raises(StageError, match="left.png and right.png are the same image"):
+        working.make_working_pair(dataclasses.replace(cap, right_rgb=cap.left_rgb), template)
+    grey = lambda im: np.repeat(im.mean(2, keepdims=True).astype(np.uint8), 3, axis=2)  # noqa: E731
+    with pytest.raises(StageError, match="greyscale"):
+        working.make_working_pair(dataclasses.replace(cap, left_rgb=grey(cap.left_rgb), right_rgb=grey(cap.right_rgb)),
+                                  template)

@@ -316,6 +316,15 @@ def make_working_pair(capture, template, config: WorkingConfig | None = None) ->
     config = config or WorkingConfig()
     calib = capture.calib
     w, h = calib.image_size_px
+    small = [cv2.resize(im, (160, 120), interpolation=cv2.INTER_AREA).astype(np.int16)
+             for im in (capture.left_rgb, capture.right_rgb)]
+    if np.abs(small[0] - small[1]).mean() < 0.5:
+        raise StageError("input", "left.png and right.png are the same image (or nearly: mean difference "
+                         f"{np.abs(small[0] - small[1]).mean():.2f} grey levels at 160x120); a stereo pair needs "
+                         "two views of the face from different positions")
+    if all(np.abs(im - im[..., :1]).max() <= 2 for im in small):
+        raise StageError("input", "left.png and right.png are greyscale: skin segmentation needs colour images "
+                         "(r, g chromaticity); capture in colour")
     key_mm = template.key_point_array(KEY_POINT_NAMES)
 
     # face scale from the undistorted clicks of the left view
