@@ -251,10 +251,10 @@ class StereoRig:
         return F / np.linalg.norm(F)
 
     def calibration(self) -> Calibration:
-        """The :class:`workbench.io.Calibration` a user of this rig has (no R, t for general rigs)."""
+        """The :class:`workbench.io.Calibration` a user of this rig has (R, t unless the rig is general)."""
         dl, dr = self.left.dist_coeffs, self.right.dist_coeffs
-        if self.rig == "parallel":
-            return Calibration(self.left.image_size_px, self.left.K, self.right.K, dl, dr, "parallel",
+        if self.rig in ("parallel", "calibrated"):
+            return Calibration(self.left.image_size_px, self.left.K, self.right.K, dl, dr, self.rig,
                                self.R, self.t_mm, self.baseline_mm)
         return Calibration(self.left.image_size_px, self.left.K, self.right.K, dl, dr, "general")
 
@@ -575,24 +575,29 @@ class Ellipsoid:
         lo[1] = max(lo[1], min(self.y_local_min_mm, self.semi_axes_mm[1]))
         return lo, self.semi_axes_mm
 
-    def intersect(self, o_left: np.ndarray, d_left: np.ndarray, near: float):
-        """First hit of rays o + t d (d: (k, 3), left frame) -> (t (k,), local point (k, 3), normal (k, 3))."""
-        R, a = self.R_left_from_local, self.semi_axes_mm
-        o = (R.T @ (o_left - self.centre_left_mm)) / a          # (3,) unit-sphere coordinates
-        d = (d_left @ R) / a                                    # (k, 3)
-        A = np.einsum("ij,ij->i", d, d)
-        B = 2.0 * d @ o
-        C = o @ o - 1.0
+    def hit_t(self, o: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, near: float) -> np.ndarray:
+        """(k,) ray parameter of the first hit (inf: none) of rays o + t d in the local frame.
+
+        o : (3,) local origin; dx, dy, dz : (k,) local directions (1-D arrays keep it fast).
+        """
+        a0, a1, a2 = (float(v) for v in self.semi_axes_mm)
+        ox, oy, oz = float(o[0]) / a0, float(o[1]) / a1, float(o[2]) / a2   # unit-sphere coordinates
+        ux, uy, uz = dx / a0, dy / a1, dz / a2
+        A = ux * ux + uy * uy + uz * uz
+        B = 2.0 * (ux * ox + uy * oy + uz * oz)
+        C = ox * ox + oy * oy + oz * oz - 1.0
         disc = B * B - 4.0 * A * C
         sq = np.sqrt(np.maximum(disc, 0.0))
-        t = np.full(len(d), np.inf)
-        for root in ((-B + sq) / (2.0 * A), (-B - sq) / (2.0 * A)):   # far root first: near one wins
-            y = (o[1] + root * d[:, 1]) * a[1]
-            ok = (disc > 0) & (root > near) & (y >= self.y_local_min_mm)
+        t = np.full(len(dx), np.inf)
+        for root in ((-B + sq) / (2.0 * A), (-B - sq) / (2.0 * A)):   # far root first: the near one wins
+            ok = (disc > 0) & (root > near) & ((o[1] + root * dy) >= self.y_local_min_mm)
             t = np.where(ok, root, t)
-        q = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d   # (k, 3) unit-sphere point
-        n = (q / a) @ R.T                                       # gradient of |x / a|^2, left frame
-        return t, q * a, n
+        return t
+
+    def surface(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local hit points (m, 3) and (unnormalized) local normals (m, 3) of rays o + t d (d: (m, 3))."""
+        p = o + t[:, None] * d
+        return p, p / self.semi_axes_mm ** 2                       # gradient of |p / a|^2
 
     def albedo(self, p_local: np.ndarray) -> np.ndarray:
         """(k, 3) float32 0..1 albedo of local surface points (k, 3)."""
@@ -650,35 +655,38 @@ class NeckCylinder:
     def centre_left_mm(self) -> np.ndarray:
         return self.top_centre_left_mm
 
-    def intersect(self, o_left: np.ndarray, d_left: np.ndarray, near: float):
-        R = self.R_left_from_local
-        o = R.T @ (o_left - self.top_centre_left_mm)            # (3,) local
-        d = d_left @ R                                          # (k, 3)
-        rx2, rz2 = self.radii_x_z_mm ** 2
+    def hit_t(self, o: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, near: float) -> np.ndarray:
+        """(k,) ray parameter of the first hit (inf: none); local origin o (3,), directions (k,) each."""
+        ox, oy, oz = (float(v) for v in o)
+        rx2, rz2 = (float(v) for v in self.radii_x_z_mm ** 2)
         g = self.widening / self.length_mm                      # radii scale k(y) = 1 - g y (y <= 0)
-        e0, e1 = 1.0 - g * o[1], g * d[:, 1]                    # k along the ray = e0 - e1 t
-        A = rz2 * d[:, 0] ** 2 + rx2 * d[:, 2] ** 2 - rx2 * rz2 * e1 ** 2
-        B = 2.0 * (rz2 * o[0] * d[:, 0] + rx2 * o[2] * d[:, 2] + rx2 * rz2 * e0 * e1)
-        C = rz2 * o[0] ** 2 + rx2 * o[2] ** 2 - rx2 * rz2 * e0 ** 2
+        e0, e1 = 1.0 - g * oy, g * dy                           # k along the ray = e0 - e1 t
+        A = rz2 * dx * dx + rx2 * dz * dz - rx2 * rz2 * e1 * e1
+        B = 2.0 * (rz2 * ox * dx + rx2 * oz * dz + rx2 * rz2 * e0 * e1)
+        C = rz2 * ox * ox + rx2 * oz * oz - rx2 * rz2 * e0 * e0
         disc = B * B - 4.0 * A * C
         sq = np.sqrt(np.maximum(disc, 0.0))
         safe_a = np.where(np.abs(A) > 1e-12, A, 1e-12)
-        t = np.full(len(d), np.inf)
+        t = np.full(len(dx), np.inf)
         for root in ((-B + sq) / (2.0 * safe_a), (-B - sq) / (2.0 * safe_a)):
-            y = o[1] + root * d[:, 1]
+            y = oy + root * dy
             ok = (disc > 0) & (root > near) & (y <= 0.0) & (y >= -self.length_mm) & (root < t)
             t = np.where(ok, root, t)
         # the closed top (y = 0)
-        dy = np.where(np.abs(d[:, 1]) > 1e-12, d[:, 1], 1e-12)
-        tc = -o[1] / dy
-        px, pz = o[0] + tc * d[:, 0], o[2] + tc * d[:, 2]
+        tc = -oy / np.where(np.abs(dy) > 1e-12, dy, 1e-12)
+        px, pz = ox + tc * dx, oz + tc * dz
         cap = (tc > near) & (px * px / rx2 + pz * pz / rz2 <= 1.0) & (tc < t)
-        t = np.where(cap, tc, t)
-        p = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
+        return np.where(cap, tc, t)
+
+    def surface(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local hit points (m, 3) and (unnormalized) local normals (m, 3) of rays o + t d."""
+        p = o + t[:, None] * d
+        rx2, rz2 = self.radii_x_z_mm ** 2
+        g = self.widening / self.length_mm
         k = 1.0 - g * p[:, 1]
-        n_local = np.stack([rz2 * p[:, 0], rx2 * rz2 * g * k, rx2 * p[:, 2]], 1)
-        n_local[cap] = (0.0, 1.0, 0.0)
-        return t, p, n_local @ R.T
+        n = np.stack([rz2 * p[:, 0], rx2 * rz2 * g * k, rx2 * p[:, 2]], 1)
+        n[np.abs(p[:, 1]) < 1e-9] = (0.0, 1.0, 0.0)            # on the closed top
+        return p, n
 
     def albedo(self, p_local: np.ndarray) -> np.ndarray:
         phi = (np.arctan2(p_local[:, 0], p_local[:, 2]) / (2 * np.pi)) % 1.0
@@ -852,32 +860,20 @@ def _noise_texture(seed: int, cells: tuple, size: tuple) -> np.ndarray:
 
 
 def _lookup(tex: np.ndarray, u: np.ndarray, v: np.ndarray, wrap: bool = False) -> np.ndarray:
-    """Bilinear (k,) lookup of a 2-D float texture at u, v in [0, 1] (u along columns, v rows).
+    """Bilinear (k,) lookup of a 2-D float32 noise texture at u, v in [0, 1] (u along columns).
 
     Texel centres at (j + 0.5) / w; v is clamped, u wraps around when ``wrap`` (an angle).
     """
     h, w = tex.shape
-    x = np.asarray(u, np.float64) * w - 0.5
-    y = np.clip(np.asarray(v, np.float64) * h - 0.5, 0.0, h - 1.0)
-    if wrap:
-        xf = np.floor(x)
-        ax = x - xf
-        x0 = xf.astype(np.int64) % w
-        x1 = (x0 + 1) % w
-    else:
-        x = np.clip(x, 0.0, w - 1.0)
-        x0 = np.minimum(x.astype(np.int64), w - 2)
-        ax = x - x0
-        x1 = x0 + 1
-    y0 = np.minimum(y.astype(np.int64), h - 2)
-    ay = y - y0
-    out = ((1 - ax) * (1 - ay) * tex[y0, x0] + ax * (1 - ay) * tex[y0, x1]
-           + (1 - ax) * ay * tex[y0 + 1, x0] + ax * ay * tex[y0 + 1, x1])
-    return out.astype(np.float32)
+    x = np.asarray(u, np.float32) * np.float32(w) - np.float32(0.5)
+    y = np.asarray(v, np.float32) * np.float32(h) - np.float32(0.5)
+    if wrap:   # cv2.remap wraps both axes: clamp the rows here
+        y = np.clip(y, 0.0, h - 1.0)
+    return _remap(tex, x, y, wrap)
 
 
-def _remap(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """cv2.remap (bilinear, border replicated) of a 2-D float32 texture at any number of points."""
+def _remap(tex: np.ndarray, x: np.ndarray, y: np.ndarray, wrap: bool = False) -> np.ndarray:
+    """cv2.remap (bilinear, border replicated or wrapped) of a 2-D float32 texture at any number of points."""
     import cv2
 
     shape = np.shape(x)
@@ -889,7 +885,7 @@ def _remap(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     pad = rows * cols - n
     xm = np.pad(x, (0, pad)).reshape(rows, cols)
     ym = np.pad(y, (0, pad)).reshape(rows, cols)
-    out = cv2.remap(tex, xm, ym, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.remap(tex, xm, ym, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP if wrap else cv2.BORDER_REPLICATE)
     return out.ravel()[:n].reshape(shape)
 
 
@@ -947,9 +943,10 @@ def _bilinear(tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
     x0 = np.minimum(x.astype(np.int64), w - 2)
     y0 = np.minimum(y.astype(np.int64), h - 2)
     ax, ay = (x - x0).astype(np.float32)[:, None], (y - y0).astype(np.float32)[:, None]
-    t = tex if tex.dtype == np.float32 else tex.astype(np.float32) / np.float32(255.0)
-    return ((1 - ax) * (1 - ay) * t[y0, x0] + ax * (1 - ay) * t[y0, x0 + 1]
-            + (1 - ax) * ay * t[y0 + 1, x0] + ax * ay * t[y0 + 1, x0 + 1])
+    t = (tex if tex.dtype == np.float32 else tex.astype(np.float32) / np.float32(255.0)).reshape(-1, 3)
+    i = y0 * w + x0                                              # flat texel index: np.take is the fast gather
+    return ((1 - ax) * (1 - ay) * np.take(t, i, 0) + ax * (1 - ay) * np.take(t, i + 1, 0)
+            + (1 - ax) * ay * np.take(t, i + w, 0) + ax * ay * np.take(t, i + w + 1, 0))
 
 
 # ----------------------------------------------------------------------------- capture conditions
@@ -1192,37 +1189,60 @@ def _prepare_view(mesh: TexturedMesh, camera: Camera, scene: Scene, near_mm: flo
     for obj in scene.objects:
         lo, hi = obj.local_box()
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        boxes.append(_normalized_box(camera.to_cam(corners @ obj.R_left_from_local.T + obj.centre_left_mm), near_mm))
+        obj_box = _normalized_box(camera.to_cam(corners @ obj.R_left_from_local.T + obj.centre_left_mm), near_mm)
+        if obj_box is not None and isinstance(obj, Ellipsoid):
+            obj_box = _ellipsoid_box(camera, obj) or obj_box
+        boxes.append(obj_box)
     return _ViewGeometry(camera, scene, mesh, raycaster, faces, box, tuple(boxes), mesh.uvs.astype(np.float32),
                          mesh.vertex_normals_left().astype(np.float32),
                          mesh.texture_rgb.astype(np.float32) / np.float32(255.0), near_mm)
 
 
-def _in_box(xy: np.ndarray, box) -> np.ndarray:
+def _ellipsoid_box(camera: Camera, obj: "Ellipsoid"):
+    """Exact normalized-coordinate box of an ellipsoid's outline (its dual quadric projected).
+
+    A tangent line l of the outline satisfies l^T C* l = 0 with C* = [I | 0] Q* [I | 0]^T;
+    lines x = x0 give C*11 - 2 x0 C*13 + x0^2 C*33 = 0. None if the camera is inside it.
+    """
+    H = np.eye(4)
+    H[:3, :3] = camera.R_cam_from_left @ obj.R_left_from_local
+    H[:3, 3] = camera.to_cam(obj.centre_left_mm[None])[0]
+    C = (H @ np.diag(np.r_[obj.semi_axes_mm ** 2, -1.0]) @ H.T)[:3, :3]
+    out = []
+    for i in (0, 1):
+        disc = C[i, 2] ** 2 - C[i, i] * C[2, 2]
+        if not disc > 0 or not C[2, 2] > 0:
+            return None
+        r = np.sqrt(disc)
+        out += sorted([(C[i, 2] - r) / C[2, 2], (C[i, 2] + r) / C[2, 2]])
+    pad = 1e-6                                                  # float32 rays on the boundary
+    return out[0] - pad, out[1] + pad, out[2] - pad, out[3] + pad
+
+
+def _in_box(xs: np.ndarray, ys: np.ndarray, box) -> np.ndarray:
     if box is None:
-        return np.arange(len(xy))
+        return np.arange(len(xs))
     x0, x1, y0, y1 = box
-    return np.flatnonzero((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))
+    return np.flatnonzero((xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1))
 
 
 @dataclass(frozen=True, eq=False)
 class _Trace:
     label: np.ndarray       # (k,) uint8
-    z_mm: np.ndarray        # (k,) Z of the first hit in the camera frame
+    z_mm: np.ndarray | None  # (k,) Z of the first hit in the camera frame (None: not asked for)
     face: np.ndarray        # (k,) bool
     colour: np.ndarray | None   # (k, 3) float32 shaded colour in [0, ~1]
     hidden: int             # face samples with a render-only object in front
 
 
-def _trace(g: _ViewGeometry, xy: np.ndarray, shade: bool) -> _Trace:
-    """Trace rays (x, y, 1) of the camera frame (xy: (k, 2) undistorted normalized coordinates).
+def _trace(g: _ViewGeometry, xs: np.ndarray, ys: np.ndarray, shade: bool) -> _Trace:
+    """Trace rays (x, y, 1) of the camera frame (xs, ys: (k,) undistorted normalized coordinates).
 
     The ray parameter is the camera-frame Z, so every t below is a depth. Works in the dtype
-    of ``xy``: float32 for the shaded supersamples, float64 for the pixel-centre depth.
+    of the coordinates: float32 for the shaded supersamples, float64 for the pixel-centre depth.
     """
     cam, scene = g.camera, g.scene
-    k = len(xy)
-    xs, ys = xy[:, 0], xy[:, 1]
+    k = len(xs)
     Rt = cam.R_cam_from_left.T                                   # left_from_cam rotation
     c0, c1, c2 = (float(v) for v in cam.centre_left_mm)
     identity = not np.any(Rt - np.eye(3))
@@ -1239,39 +1259,40 @@ def _trace(g: _ViewGeometry, xy: np.ndarray, shade: bool) -> _Trace:
     z_wall = (float(scene.wall_z_left_mm) - c2) / dz             # (k,) wall depth
     if np.any(np.asarray(z_wall) <= 0):
         raise ValueError(f"the wall Z = {scene.wall_z_left_mm} mm lies behind the camera at {[c0, c1, c2]}")
-    z = np.broadcast_to(z_wall, (k,)).astype(np.float64)
+    # depths are only kept where needed: the shaded pass without objects needs labels alone
+    z = np.broadcast_to(z_wall, (k,)).astype(np.float64) if (scene.objects or not shade) else None
     wall_x, wall_y = c0 + z_wall * dx, c1 + z_wall * dy
     label = np.zeros(k, np.uint8)
     if scene.panel is not None:
         x0, x1, y0, y1 = scene.panel.rect_mm
         label[(wall_x >= x0) & (wall_x <= x1) & (wall_y >= y0) & (wall_y <= y1)] = LABELS["panel"]
 
-    def directions(idx):                                         # (m, 3) float64 left-frame directions
-        xi, yi = xs[idx].astype(np.float64), ys[idx].astype(np.float64)
-        return np.stack([xi, yi, np.ones_like(xi)], 1) @ Rt.T
-
     owner = np.full(k, -1, np.int64) if scene.objects else None  # which object is hit first
     obj_z = np.full(k, np.inf) if scene.objects else None        # nearest object hit (for the hidden count)
     hits = []
     for i, (obj, box) in enumerate(zip(scene.objects, g.object_boxes)):
-        idx = _in_box(xy, box)
-        d_obj = directions(idx)
-        t, p_local, n_left = obj.intersect(cam.centre_left_mm, d_obj, g.near_mm)
+        idx = _in_box(xs, ys, box)
+        Ro = obj.R_left_from_local
+        M = Ro.T @ Rt                                            # local_from_cam rotation
+        o = Ro.T @ (cam.centre_left_mm - obj.centre_left_mm)     # (3,) camera centre, local frame
+        xi, yi = xs[idx].astype(np.float64), ys[idx].astype(np.float64)
+        t = obj.hit_t(o, *(M[r, 0] * xi + M[r, 1] * yi + M[r, 2] for r in range(3)), g.near_mm)
         obj_z[idx] = np.minimum(obj_z[idx], t)
         win = t < z[idx]
         z[idx[win]] = t[win]
         owner[idx[win]] = i
         label[idx[win]] = LABELS[obj.name]
-        hits.append((idx, p_local, n_left, d_obj))
+        hits.append((idx, t, M, o))
 
     face = np.zeros(k, bool)
-    idx = _in_box(xy, g.face_box) if g.raycaster is not None else np.zeros(0, np.int64)
+    idx = _in_box(xs, ys, g.face_box) if g.raycaster is not None else np.zeros(0, np.int64)
     hidden = 0
     if len(idx):
         import open3d as o3d
 
         rays = np.zeros((len(idx), 6), np.float32)
-        rays[:, 3:5] = xy[idx]
+        rays[:, 3] = xs[idx]
+        rays[:, 4] = ys[idx]
         rays[:, 5] = 1.0
         res = g.raycaster.cast_rays(o3d.core.Tensor(rays))
         t_face = res["t_hit"].numpy().astype(np.float64)
@@ -1283,7 +1304,8 @@ def _trace(g: _ViewGeometry, xy: np.ndarray, shade: bool) -> _Trace:
             hidden = int(np.sum(obj_z[fi] < t_face[hit]))
             owner[fi] = -1
         face[fi] = True
-        z[fi] = t_face[hit]
+        if z is not None:
+            z[fi] = t_face[hit]
         label[fi] = LABELS["face"]
         prim = res["primitive_ids"].numpy()[hit].astype(np.int64)
         bary_uv = res["primitive_uvs"].numpy()[hit]
@@ -1299,15 +1321,17 @@ def _trace(g: _ViewGeometry, xy: np.ndarray, shade: bool) -> _Trace:
         if scene.panel is not None:
             on = label == LABELS["panel"]
             colour[on] = _panel_albedo(wx[on], wy[on], scene.panel) * wall_shade
-        for i, (obj, (idx_o, p_local, n_left, d_obj)) in enumerate(zip(scene.objects, hits)):
+        for i, (obj, (idx_o, t_o, M, o)) in enumerate(zip(scene.objects, hits)):
             mine = owner[idx_o] == i
             if not mine.any():
                 continue
-            n = n_left[mine]
+            sel = idx_o[mine]
+            d_loc = np.stack([xs[sel].astype(np.float64), ys[sel].astype(np.float64), np.ones(len(sel))], 1) @ M.T
+            p_local, n = obj.surface(o, d_loc, t_o[mine])
             n = n / np.linalg.norm(n, axis=1, keepdims=True)
-            n *= np.where(np.einsum("ij,ij->i", n, d_obj[mine]) > 0, -1.0, 1.0)[:, None]   # face the viewer
-            shade_o = scene.ambient + scene.diffuse * np.maximum(0.0, n @ light)
-            colour[idx_o[mine]] = obj.albedo(p_local[mine]) * shade_o[:, None].astype(np.float32)
+            n *= np.where(np.einsum("ij,ij->i", n, d_loc) > 0, -1.0, 1.0)[:, None]   # face the viewer
+            shade_o = scene.ambient + scene.diffuse * np.maximum(0.0, n @ (obj.R_left_from_local.T @ light))
+            colour[sel] = obj.albedo(p_local) * shade_o[:, None].astype(np.float32)
         if face.any():
             f = g.faces[prim]                                         # (h, 3)
             b = np.stack([1.0 - bary_uv[:, 0] - bary_uv[:, 1], bary_uv[:, 0], bary_uv[:, 1]], 1)   # (h, 3) float32
@@ -1352,10 +1376,38 @@ def _camera_effects(img: np.ndarray, view: ViewConditions, noise_sigma: float, s
     return image
 
 
-def _sample_xy(camera: Camera, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(len(v) * len(u), 2) normalized rays of the raw-pixel grid u (columns) x v (rows)."""
-    uu, vv = np.meshgrid(u, v)
-    return camera.normalized_rays(np.stack([uu.ravel(), vv.ravel()], 1))
+def _sample_xy(camera: Camera, u: np.ndarray, v: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """(xs, ys), each (len(v) * len(u),) contiguous: normalized rays of the raw-pixel grid u x v (row-major)."""
+    if camera.has_distortion:   # iterative undistortion is the slow part: reuse it across captures
+        xy = _undistorted_grid(camera.K.tobytes(), camera.dist_coeffs.tobytes(), u.tobytes(), v.tobytes())
+        return np.ascontiguousarray(xy[:, 0], dtype), np.ascontiguousarray(xy[:, 1], dtype)
+    K = camera.K
+    y = (v - K[1, 2]) / K[1, 1]
+    if K[0, 1] == 0:
+        x = (u - K[0, 2]) / K[0, 0]
+        return np.tile(x.astype(dtype), len(v)), np.repeat(y.astype(dtype), len(u))
+    xs = (u[None, :] - K[0, 2] - K[0, 1] * y[:, None]) / K[0, 0]
+    return xs.ravel().astype(dtype), np.repeat(y.astype(dtype), len(u))
+
+
+@lru_cache(maxsize=6)
+def _undistorted_grid(K: bytes, dist: bytes, u: bytes, v: bytes) -> np.ndarray:
+    cam = Camera(np.frombuffer(K).reshape(3, 3), dist_coeffs=np.frombuffer(dist))
+    uu, vv = np.meshgrid(np.frombuffer(u), np.frombuffer(v))
+    xy = cam.normalized_rays(np.stack([uu.ravel(), vv.ravel()], 1))
+    xy.setflags(write=False)
+    return xy
+
+
+def _box_mean(a: np.ndarray, n: int, s: int, w: int) -> np.ndarray:
+    """Mean over each pixel's s x s samples: (n * s * w * s[, c]) -> (n, w[, c]) (cv2's exact area filter)."""
+    import cv2
+
+    c = a.shape[1:] if a.ndim > 1 else ()
+    img = a.reshape(n * s, w * s, *c).astype(np.float32, copy=False)
+    if s == 1:
+        return img.copy()
+    return cv2.resize(img, (w, n), interpolation=cv2.INTER_AREA)
 
 
 def render_view(mesh: TexturedMesh, camera: Camera, scene: Scene = Scene(), config: RenderConfig = RenderConfig(),
@@ -1407,11 +1459,11 @@ def render_view(mesh: TexturedMesh, camera: Camera, scene: Scene = Scene(), conf
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
         n = r1 - r0
-        xy = _sample_xy(camera, u, (np.arange(r0 * s, r1 * s) + 0.5) / s - 0.5).astype(np.float32)
-        tr = _trace(g, xy, shade=True)
-        # box filter: sum over each pixel's s columns, then its s rows
-        img[r0:r1] = tr.colour.reshape(n * s * w, s, 3).sum(1).reshape(n, s, w, 3).sum(1) / np.float32(s * s)
-        coverage[r0:r1] = tr.face.reshape(n * s * w, s).sum(1).reshape(n, s, w).sum(1) / (s * s)
+        xs, ys = _sample_xy(camera, u, (np.arange(r0 * s, r1 * s) + 0.5) / s - 0.5, np.float32)
+        tr = _trace(g, xs, ys, shade=True)
+        img[r0:r1] = _box_mean(tr.colour, n, s, w)
+        # coverage counted exactly (a float mean of 0/1 could land a hair below 0.5)
+        coverage[r0:r1] = tr.face.reshape(n, s, w, s).sum(axis=(1, 3)) / (s * s)
         hidden += tr.hidden
     # pixel centres (float64 rays): depth and what is hit
     depth = np.empty((h, w))
@@ -1419,7 +1471,7 @@ def render_view(mesh: TexturedMesh, camera: Camera, scene: Scene = Scene(), conf
     rows = max(1, _STRIP_SAMPLES // w)
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
-        tr = _trace(g, _sample_xy(camera, np.arange(w, dtype=np.float64), np.arange(r0, r1, dtype=np.float64)),
+        tr = _trace(g, *_sample_xy(camera, np.arange(w, dtype=np.float64), np.arange(r0, r1, dtype=np.float64)),
                     shade=False)
         depth[r0:r1] = tr.z_mm.reshape(r1 - r0, w)
         labels[r0:r1] = tr.label.reshape(r1 - r0, w)
@@ -1929,6 +1981,17 @@ def conditions_meta(capture: SyntheticCapture, noise_sigma: float = 1.0, image_s
             "camera_effects": effects}
 
 
+@lru_cache(maxsize=8)
+def _skin_texture(seed: int, size_px: int) -> np.ndarray:
+    """The procedural skin texture of the full template (cached: tests render one subject many times)."""
+    from .skin_texture import SkinTextureConfig, make_skin_texture
+    from .template import load_template
+
+    tex = make_skin_texture(seed, SkinTextureConfig(size_px=size_px), load_template("full"))
+    tex.setflags(write=False)
+    return tex
+
+
 def build_test_capture(*, rig: str = "parallel", conditions: CaptureConditions = CaptureConditions(), seed: int = 0,
                        image_scale: float = 1.0, supersampling: int = 3, click_noise_px: float = 1.0,
                        name: str = "synthetic_capture", texture_size_px: int = 512,
@@ -1939,11 +2002,12 @@ def build_test_capture(*, rig: str = "parallel", conditions: CaptureConditions =
     with the procedural skin texture (:mod:`workbench.skin_texture`), turned by a small random
     head rotation (yaw ``conditions.head_yaw_deg`` when set) and placed 630-670 mm in front
     of the left camera. The rig is a parallel one (baseline 90-100 mm, the face centred
-    between the cameras) or a general one (:func:`draw_general_rig`), at ``image_scale``
+    between the cameras) or a general one (:func:`draw_general_rig`; "calibrated": the same
+    geometry with R, t in ``capture/calib.json``), at ``image_scale``
     times 640 x 480 with the focal length scaled alike (:func:`scaled_image`). ``meta`` is
     the ``gt/meta.json`` document. Every random choice derives from ``seed``.
     """
-    from .skin_texture import SkinTextureConfig, make_skin_texture
+    from .skin_texture import SkinTextureConfig
     from .template import load_template
 
     _checks.check_choice(rig, "rig", RIG_TYPES)
@@ -1972,6 +2036,7 @@ def build_test_capture(*, rig: str = "parallel", conditions: CaptureConditions =
     placement = template_placement(verts_t, distance_mm, ypr, centre_xy)
     if rig != "parallel":
         stereo, params = draw_general_rig(placement.face_centre_left_mm, s_rig, focal, image_size)
+        stereo = StereoRig(rig, stereo.left, stereo.right)      # "calibrated": the same pose, known to the user
         note = ("right camera = left camera swung by yaw_deg about the vertical axis through face_centre_left "
                 "(towards +x, turned to face it), then shifted by extra_translation_mm")
         # a head turned away from the right camera: keep the view within 28 deg of the face's forward
@@ -1981,7 +2046,8 @@ def build_test_capture(*, rig: str = "parallel", conditions: CaptureConditions =
             note += f"; yaw_deg limited from {params['yaw_deg']:.4f} to {limit:.4f} (head yaw {ypr[0]} deg)"
             params["yaw_deg"] = limit
             stereo = make_general_rig(placement.face_centre_left_mm, focal_px=focal, image_size_px=image_size, **params)
-        rig_meta = {"type": "general", **params, "baseline_mm": stereo.baseline_mm, "note": note}
+            stereo = StereoRig(rig, stereo.left, stereo.right)
+        rig_meta = {"type": rig, **params, "baseline_mm": stereo.baseline_mm, "note": note}
 
     rng = np.random.default_rng(s_scene)
     light = np.array([-0.18, -0.47, -0.864]) + rng.normal(0.0, 0.06, 3)
@@ -1995,7 +2061,7 @@ def build_test_capture(*, rig: str = "parallel", conditions: CaptureConditions =
     )
     config = RenderConfig(supersampling=supersampling)
     tex_config = SkinTextureConfig(size_px=texture_size_px)
-    texture = make_skin_texture(s_tex, tex_config, template)
+    texture = _skin_texture(s_tex, texture_size_px)
     mesh = TexturedMesh(placement.apply(verts_t), template.faces, template.uvs, texture)
     capture = render_capture(mesh, stereo, template.key_points, scene, config, s_render, click_noise_px,
                              conditions, head_frame=placement)
