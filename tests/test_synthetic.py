@@ -1,8 +1,10 @@
 """Tests of workbench/synthetic.py, workbench/skin_texture.py and pipelines/make_sample.py."""
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
+import time
 from pathlib import Path
 
 import cv2
@@ -292,3 +294,391 @@ def test_cli_writes_general_capture(tmp_path):
     yaw = np.degrees(np.arctan2(ext["R"][0][2], ext["R"][0][0]))
     assert 10 <= yaw <= 20
     assert np.abs(np.array(cap.calib.K_right) - np.array(cap.calib.K_left)).max() > 0
+
+
+# ----------------------------------------------------------------------------- capture conditions
+
+SEED = 5
+SIDES = ("left", "right")
+
+
+def _build(conditions=sy.CaptureConditions(), rig="parallel", **kw):
+    kw.setdefault("supersampling", 2)
+    return sy.build_test_capture(rig=rig, conditions=conditions, seed=kw.pop("seed", SEED), texture_size_px=256, **kw)
+
+
+def _load_pipeline(name):
+    spec = importlib.util.spec_from_file_location(name, REPO / "pipelines" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def plain():
+    return _build()
+
+
+@pytest.fixture(scope="module")
+def render(plain):
+    """One view of the plain subject at 1 sample per pixel, without sensor noise unless asked."""
+    cap = plain[0]
+
+    def go(conditions, side, noise_sigma=0.0):
+        cfg = sy.RenderConfig(supersampling=1, noise_sigma=noise_sigma)
+        return sy.render_view(cap.mesh, cap.rig.camera(side), cap.scene, cfg, 7, conditions, side)
+
+    return go
+
+
+def _chromaticity(img, m):
+    rgb = img[m].astype(float)
+    return (rgb / rgb.sum(1, keepdims=True)).mean(0)
+
+
+def test_presets_name_one_condition_each():
+    expected = {"none": [], "hand": ["skin_clutter"], "panel": ["skin_clutter"], "wood_panel": ["skin_clutter"],
+                "neck": ["neck"], "hair": ["hair"], "photometric_mismatch": ["photometric_mismatch"],
+                "defocus_blur": ["defocus_blur"], "jpeg_artefacts": ["jpeg_artefacts"],
+                "lens_distortion": ["lens_distortion"], "large_head_yaw": ["large_head_yaw"]}
+    assert set(expected) == set(sy.PRESETS)
+    for name, want in expected.items():
+        assert sy.conditions_preset(name).names() == want, name
+    c = sy.conditions_preset("hair,neck", "lens_distortion", "photometric_mismatch")
+    assert c.names() == ["neck", "hair", "photometric_mismatch", "lens_distortion"]   # README order
+    assert c.left.dist_coeffs == (-0.12, 0.04, 0.0, 0.0, 0.0) and c.right.gain == 1.08 and c.left.noise_sigma == 2.6
+    assert c.render_only_names == ("neck", "hair")
+    assert sy.CaptureConditions().names(image_scale=2.0) == ["high_resolution"]
+    assert sy.CaptureConditions(head_yaw_deg=7.0).names() == []      # within the dev sets' +-8 deg
+    with pytest.raises(ValueError, match="conflict"):
+        sy.conditions_preset("hand", "panel")
+    with pytest.raises(ValueError, match="preset name"):
+        sy.conditions_preset("fog")
+    with pytest.raises(ValueError, match="image_scale"):
+        sy.conditions_preset("high_resolution")
+    with pytest.raises(ValueError, match="jpeg_quality"):
+        sy.ViewConditions(jpeg_quality=0)
+    with pytest.raises(ValueError, match="dist_coeffs"):
+        sy.ViewConditions(dist_coeffs=(0.1, 0.0))
+    with pytest.raises(ValueError, match="skin_clutter"):
+        sy.CaptureConditions(skin_clutter="cat")
+    with pytest.raises(ValueError, match="head_yaw_deg"):
+        sy.CaptureConditions(head_yaw_deg=40.0)
+    with pytest.raises(ValueError, match="image_scale"):
+        sy.scaled_image(20.0)
+
+
+def test_camera_distortion_is_opencvs():
+    rng = np.random.default_rng(2)
+    d = np.array([-0.12, 0.04, 0.0015, -0.001, 0.01])
+    K = sy.intrinsics(1000.0)
+    cam = sy.Camera(K, sy._rot_y(5.0), np.array([-60.0, 2.0, 3.0]), dist_coeffs=d)
+    pts = rng.uniform([-150, -120, 500], [150, 120, 900], (200, 3))
+    rvec, _ = cv2.Rodrigues(cam.R_cam_from_left)
+    ref, _ = cv2.projectPoints(pts, rvec, cam.t_cam_from_left_mm, K, d)
+    assert np.abs(cam.project(pts) - ref.reshape(-1, 2)).max() < 1e-9
+    # the undistorted ray of a raw pixel projects back onto that pixel
+    pix = rng.uniform([-0.5, -0.5], [639.5, 479.5], (300, 2))
+    xy = cam.normalized_rays(pix)
+    back, _ = cv2.projectPoints(np.hstack([xy, np.ones((300, 1))]), np.zeros(3), np.zeros(3), K, d)
+    assert np.abs(back.reshape(-1, 2) - pix).max() < 1e-8
+    und = cv2.undistortPoints(pix.reshape(-1, 1, 2), K, d, P=K).reshape(-1, 2)   # OpenCV's 5 iterations
+    assert np.abs(cam.undistort_px(pix) - und).max() < 1e-4
+    with pytest.raises(ValueError, match="skew"):
+        sy.Camera(np.array([[1000.0, 2.0, 320], [0, 1000, 240], [0, 0, 1]]), dist_coeffs=d)
+
+
+def test_rays_pass_through_pixel_centres():
+    """A square spanning u, v in [9.9, 20.1] px: one ray per pixel covers pixels 10..20 exactly;
+    2 x 2 samples (at +-0.25 px) half-cover the edge pixels. Open3D's own pinhole rays sit half a
+    pixel off and would not give this."""
+    K = sy.intrinsics(100.0, (32, 24))                       # cx = 16, cy = 12
+    z = 500.0
+    a, b = (9.9 - 16) * z / 100, (20.1 - 16) * z / 100     # X for u = 9.9, 20.1
+    c, d = (9.9 - 12) * z / 100, (20.1 - 12) * z / 100     # Y for v = 9.9, 20.1
+    v = np.array([[a, c, z], [b, c, z], [b, d, z], [a, d, z]])
+    sq = sy.TexturedMesh(v, np.array([[0, 2, 1], [0, 3, 2]]), np.full((4, 2), 0.5), np.full((4, 4, 3), 200, np.uint8))
+    cam = sy.Camera(K, image_size_px=(32, 24))
+    one = sy.render_view(sq, cam, sy.Scene(wall_z_left_mm=900.0), sy.RenderConfig(supersampling=1, noise_sigma=0))
+    assert np.flatnonzero(one.mask.any(0)).tolist() == list(range(10, 21))
+    assert np.flatnonzero(one.mask.any(1)).tolist() == list(range(10, 21))
+    assert one.depth_mm[15, 15] == pytest.approx(500.0, abs=1e-3) and one.depth_mm[15, 21] == pytest.approx(900.0)
+    two = sy.render_view(sq, cam, sy.Scene(wall_z_left_mm=900.0), sy.RenderConfig(supersampling=2, noise_sigma=0))
+    assert two.coverage[15, 10] == 0.5 and two.coverage[15, 20] == 0.5 and two.coverage[15, 11] == 1.0
+    assert two.coverage[15, 9] == 0.0 and two.coverage[10, 10] == 0.25
+
+
+def test_mask_follows_distorted_projection(template, texture):
+    """Under (strong) distortion the face is rendered where cv2.projectPoints puts it, not where the pinhole does."""
+    v = sy.place_template(template, np.zeros(len(template.parameters)), 650.0, (0, 0, 0), (90.0, 60.0))
+    mesh = sy.TexturedMesh(v, template.faces, template.uvs, texture)
+    cam = sy.Camera(sy.intrinsics(1000.0), dist_coeffs=np.array([-0.35, 0.1, 0.0, 0.0, 0.0]))
+    view = sy.render_view(mesh, cam, config=sy.RenderConfig(supersampling=1))
+
+    def iou(uv):
+        sil = np.zeros((480, 640), np.uint8)
+        cv2.fillPoly(sil, [np.round(uv[f] * 16).astype(np.int32) for f in template.faces], 1, shift=4)
+        sil = sil.astype(bool)
+        return (sil & view.mask).sum() / (sil | view.mask).sum()
+
+    pinhole = sy.Camera(cam.K).project(v)
+    assert iou(cam.project(v)) > 0.98
+    assert iou(pinhole) < iou(cam.project(v)) - 0.03
+
+
+def test_neck_and_hair_are_render_only(plain):
+    cap0, _ = plain
+    cap, meta = _build(sy.conditions_preset("neck,hair"))
+    np.testing.assert_array_equal(cap.mesh.vertices_left_mm, cap0.mesh.vertices_left_mm)
+    assert [o.name for o in cap.scene.objects] == ["neck", "hair"]
+    for side in SIDES:
+        v0, v = cap0.view(side), cap.view(side)
+        np.testing.assert_array_equal(v.mask, v0.mask)           # the masks are the face's alone
+        assert v.hidden_face_samples == 0
+        for name in ("neck", "hair"):
+            on = v.labels == sy.LABELS[name]
+            assert on.sum() > 2000, (side, name)
+            # in the depth map: the object's surface, well in front of the wall the plain render saw there
+            assert np.all(v0.labels[on] == sy.LABELS["wall"])
+            assert np.all(v.depth_mm[on] < v0.depth_mm[on] - 100.0), (side, name)
+        same = v.labels == v0.labels
+        np.testing.assert_array_equal(v.depth_mm[same], v0.depth_mm[same])
+        # the hair is dark, the neck skin-coloured
+        hair, neck = v.labels == sy.LABELS["hair"], v.labels == sy.LABELS["neck"]
+        assert v.image_rgb[hair].mean() < 0.6 * v.image_rgb[v.mask].mean()
+        assert np.abs(_chromaticity(v.image_rgb, neck) - _chromaticity(v.image_rgb, v.mask)).max() < 0.03
+    assert meta["hard_conditions"] == ["neck", "hair"]
+    assert meta["render_only_objects"]["names"] == ["neck", "hair"]
+    assert meta["render_only_objects"]["hidden_face_samples"] == {"left": 0, "right": 0}
+    neck, hair = meta["hard_details"]["neck"], meta["hard_details"]["hair"]
+    assert 95 < 2 * neck["radii_x_z_mm"][0] < 135
+    assert hair["lower_edge_y_mm"] < hair["centre_mm"][1] + hair["semi_axes_mm"][1]
+
+
+def test_hidden_face_samples_are_counted():
+    """An object in front of the face is counted, and the face is still drawn there."""
+    tri = sy.TexturedMesh(np.array([[-50.0, -50, 500], [50, -50, 500], [0, 50, 500]]), np.array([[0, 2, 1]]),
+                          np.full((3, 2), 0.5), np.full((4, 4, 3), 200, np.uint8))
+    cam = sy.Camera(sy.intrinsics(100.0, (32, 24)), image_size_px=(32, 24))
+    blob = sy.Ellipsoid("hand", np.array([0.0, 0.0, 450.0]), np.eye(3), np.array([10.0, 10.0, 10.0]),
+                        np.array([200.0, 150.0, 120.0]))
+    cfg = sy.RenderConfig(supersampling=1, noise_sigma=0)
+    bare = sy.render_view(tri, cam, sy.Scene(wall_z_left_mm=900.0), cfg)
+    view = sy.render_view(tri, cam, sy.Scene(wall_z_left_mm=900.0, objects=(blob,)), cfg)
+    # the sphere's outline is a circle of radius ~ 100 * 10 / 450 = 2.2 px around the centre
+    assert 9 <= view.hidden_face_samples <= 25
+    np.testing.assert_array_equal(view.mask, bare.mask)
+    np.testing.assert_array_equal(view.image_rgb, bare.image_rgb)
+
+
+def test_hand_is_a_separate_skin_blob():
+    cap, meta = _build(sy.conditions_preset("hand"), rig="general")
+    for side in SIDES:
+        v = cap.view(side)
+        blob = v.labels == sy.LABELS["hand"]
+        assert blob.sum() > 3000, side
+        dist = cv2.distanceTransform((~v.mask).astype(np.uint8), cv2.DIST_L2, 5)
+        assert dist[blob].min() >= 10.0, side                   # a separate blob
+        assert cv2.connectedComponents(blob.astype(np.uint8))[0] == 2
+        assert not (blob[0].any() or blob[-1].any() or blob[:, 0].any() or blob[:, -1].any())   # inside the image
+        assert np.abs(_chromaticity(v.image_rgb, blob) - _chromaticity(v.image_rgb, v.mask)).max() < 0.03
+        assert v.hidden_face_samples == 0
+    det = meta["hard_details"]["skin_clutter"]
+    assert det["type"] == "hand" and min(det["min_gap_px"].values()) >= 10.0
+    assert meta["render_only_objects"]["names"] == ["hand"]
+    # mouth-to-chin height, beside the lower face
+    y_mouth = cap.mesh.vertices_left_mm[cap.key_point_vertices[:2], 1].mean()
+    assert det["centre_left_mm"][1] > y_mouth - 5
+
+
+def test_panel_touches_the_face_in_both_views(plain):
+    cap0, _ = plain
+    cap, meta = _build(sy.conditions_preset("panel"))
+    kernel = np.ones((3, 3), np.uint8)
+    for side in SIDES:
+        v0, v = cap0.view(side), cap.view(side)
+        board = v.labels == sy.LABELS["panel"]
+        ring = cv2.dilate(v.mask.astype(np.uint8), kernel).astype(bool) & ~v.mask
+        assert (ring & board).sum() >= 30, side                 # board and face touch
+        assert board.sum() > v.mask.sum(), side                 # larger than the face
+        np.testing.assert_array_equal(v.mask, v0.mask)
+        np.testing.assert_array_equal(v.depth_mm, v0.depth_mm)  # painted on the wall: wall depth
+        r, g, b = v.image_rgb[cv2.erode(board.astype(np.uint8), np.ones((25, 25), np.uint8)) > 0].mean(0)
+        assert r > g > b                                        # skin/wood toned
+    assert meta["background"]["panel"]["style"] == "board"
+    assert meta["hard_details"]["skin_clutter"]["rect_mm"] == meta["background"]["panel"]["rect_mm"]
+    assert meta["render_only_objects"] is None
+
+
+def test_gain_cast_and_noise_per_view(render):
+    c = sy.conditions_preset("photometric_mismatch")
+    clean = sy.CaptureConditions(**{s: dataclasses.replace(c.view(s), noise_sigma=0.0) for s in SIDES})
+    out = {}
+    for side in SIDES:
+        base = render(sy.CaptureConditions(), side)
+        got = render(clean, side)
+        f = c.view(side).gain * np.asarray(c.view(side).cast_rgb)
+        m = base.mask & (base.image_rgb.max(2) < 220)             # no clipping
+        err = np.abs(got.image_rgb[m] - f * base.image_rgb[m])
+        assert err.max() <= 0.5 + 0.5 * f.max() + 1e-9, side    # round(f r) vs f round(r)
+        out[side] = got.image_rgb[m].mean(0) / base.image_rgb[m].mean(0)
+        np.testing.assert_allclose(out[side], f, rtol=3e-3)
+        # noise: the noisy render minus the clean one has the view's sigma (plus two roundings)
+        noisy = render(c, side, noise_sigma=1.0)
+        d = (noisy.image_rgb.astype(float) - got.image_rgb)[m]
+        sigma = c.view(side).noise_sigma
+        assert d.std() == pytest.approx(np.sqrt(sigma ** 2 + 1 / 6), rel=0.03), side
+    # right/left colour ratio (B, G, R as the README quotes it)
+    np.testing.assert_allclose((out["right"] / out["left"])[::-1], [1.08 * 0.96 / (0.93 * 1.04), 1.08 / 0.93,
+                                                                   1.08 * 1.05 / (0.93 * 0.96)], rtol=5e-3)
+
+
+def test_defocus_blur_in_one_view_only(render):
+    c = sy.CaptureConditions(left=sy.ViewConditions(blur_sigma_px=1.5))
+
+    def energy(img, mask):
+        g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)
+        inner = cv2.erode(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        return float((gx ** 2 + gy ** 2)[inner].mean())
+
+    sharp_l, sharp_r = render(sy.CaptureConditions(), "left"), render(sy.CaptureConditions(), "right")
+    blur_l, blur_r = render(c, "left"), render(c, "right")
+    assert energy(blur_l.image_rgb, blur_l.mask) < 0.5 * energy(sharp_l.image_rgb, sharp_l.mask)
+    np.testing.assert_array_equal(blur_r.image_rgb, sharp_r.image_rgb)
+    np.testing.assert_array_equal(blur_l.mask, sharp_l.mask)      # blur is a camera effect: gt unchanged
+    # the blur is cv2.GaussianBlur of the render (up to its 8-bit rounding; not near clipped highlights)
+    ref = cv2.GaussianBlur(sharp_l.image_rgb.astype(np.float32), (0, 0), 1.5, borderType=cv2.BORDER_REFLECT_101)
+    unclipped = cv2.dilate((sharp_l.image_rgb.max(2) >= 255).astype(np.uint8), np.ones((11, 11), np.uint8)) == 0
+    assert unclipped.mean() > 0.9
+    assert np.abs(blur_l.image_rgb - ref)[unclipped].max() <= 1.0
+
+
+def _blockiness(img):
+    """Mean |horizontal gradient| across 8-px block borders over that elsewhere."""
+    g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(float)
+    dx = np.abs(np.diff(g, axis=1))                               # column j: between j and j + 1
+    border = (np.arange(dx.shape[1]) + 1) % 8 == 0
+    return dx[:, border].mean() / dx[:, ~border].mean()
+
+
+def test_jpeg_round_trip_is_the_last_effect(render):
+    c = sy.CaptureConditions(left=sy.ViewConditions(jpeg_quality=40), right=sy.ViewConditions(jpeg_quality=95))
+    raw = render(sy.CaptureConditions(), "left", noise_sigma=1.0)
+    got = render(c, "left", noise_sigma=1.0)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(raw.image_rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, 40, cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+                            cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420])
+    np.testing.assert_array_equal(got.image_rgb, cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
+    assert _blockiness(raw.image_rgb) < 1.05
+    assert _blockiness(got.image_rgb) > 1.2
+    right = render(c, "right", noise_sigma=1.0)
+    assert _blockiness(right.image_rgb) < _blockiness(got.image_rgb)   # q 95 in the other view
+
+
+def test_lens_distortion_in_the_written_capture(tmp_path):
+    out = sy.make_test_capture(tmp_path / "lens", conditions=sy.conditions_preset("lens_distortion"), seed=SEED)
+    cap = io.read_capture(out)
+    np.testing.assert_allclose(cap.calib.dist_left, [-0.12, 0.04, 0, 0, 0])
+    np.testing.assert_allclose(cap.calib.dist_right, [-0.09, 0.02, 0, 0, 0])
+    gt = json.loads((out / "gt" / "landmarks.json").read_text())["five_points"]
+    ext = json.loads((out / "gt" / "extrinsics.json").read_text())
+    meta = json.loads((out / "gt" / "meta.json").read_text())
+    assert meta["hard_conditions"] == ["lens_distortion"]
+    xyz = np.array([gt[n]["xyz_left"] for n in io.KEY_POINT_NAMES])
+    R, t = np.array(ext["R"]), np.array(ext["t"])
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    und = {}
+    for side, K, dist, P, clicks in (("left", cap.calib.K_left, cap.calib.dist_left, ext["P_left"], cap.landmarks_left_px),
+                                     ("right", cap.calib.K_right, cap.calib.dist_right, ext["P_right"],
+                                      cap.landmarks_right_px)):
+        Rs, ts = (np.eye(3), np.zeros(3)) if side == "left" else (R, t)
+        uv = np.array([gt[n][f"uv_{side}"] for n in io.KEY_POINT_NAMES])
+        ref, _ = cv2.projectPoints(xyz, cv2.Rodrigues(Rs)[0], ts, K, dist)
+        assert np.abs(uv - ref.reshape(-1, 2)).max() < 0.01                 # raw (distorted) geometry
+        assert np.abs(clicks - uv).max() < 5.0
+        pin = np.hstack([xyz, np.ones((5, 1))]) @ np.array(P).T
+        pin = pin[:, :2] / pin[:, 2:]
+        und[side] = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist, P=K, criteria=crit).reshape(-1, 2)
+        assert np.abs(und[side] - pin).max() < 1e-3                         # P is the pinhole projection
+        assert np.abs(uv - pin).max() > 0.05                                # the distortion is really there
+        # the depth map is sampled along the exact ray of each raw pixel centre
+        depth = cv2.imread(str(out / "gt" / f"depth_{side}.png"), cv2.IMREAD_UNCHANGED) / 10.0
+        z = sy.bilinear_depth(depth, uv)
+        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist, criteria=crit).reshape(-1, 2)
+        p_cam = z[:, None] * np.hstack([xy, np.ones((5, 1))])
+        p_left = (p_cam - ts) @ Rs
+        assert np.linalg.norm(p_left - xyz, axis=1).max() < 0.5, side
+    np.testing.assert_allclose(und["left"][:, 1], und["right"][:, 1], atol=1e-4)   # rectified after undistortion
+
+
+def test_image_scale_doubles_size_and_focal(plain):
+    cap1 = plain[0]
+    cap2, meta2 = _build(image_scale=2.0, supersampling=1)
+    assert cap2.rig.left.image_size_px == (1280, 960) and cap2.left.image_rgb.shape == (960, 1280, 3)
+    np.testing.assert_allclose(cap2.rig.left.K[:2], 2 * cap1.rig.left.K[:2])
+    np.testing.assert_allclose(cap2.uv_left_px, 2 * cap1.uv_left_px, atol=1e-9)   # u = f X / Z + w / 2
+    np.testing.assert_allclose(cap2.uv_right_px, 2 * cap1.uv_right_px, atol=1e-9)
+    assert 3.9 < cap2.left.mask.sum() / cap1.left.mask.sum() < 4.1
+    assert meta2["hard_conditions"] == ["high_resolution"]
+    assert meta2["hard_details"]["high_resolution"]["f_px_left"] == 2000.0
+    assert sy.scaled_image(0.75) == ((480, 360), 750.0)
+
+
+@pytest.mark.parametrize("rig", ["parallel", "general"])
+@pytest.mark.parametrize("yaw", [-25.0, 25.0])
+def test_large_yaw_keeps_key_points_visible(rig, yaw):
+    c = sy.CaptureConditions(head_yaw_deg=yaw, neck=True, hair=True)
+    cap, meta = _build(c, rig=rig, seed=0, supersampling=1)
+    assert meta["head_yaw_pitch_roll_deg"][0] == yaw and "large_head_yaw" in meta["hard_conditions"]
+    assert cap.visible_left.all() and cap.visible_right.all()
+    assert cap.left.hidden_face_samples == 0 and cap.right.hidden_face_samples == 0
+    # the head is really turned: positive yaw puts the nose tip left of the eyes' midpoint
+    uv = cap.uv_left_px
+    names = list(io.KEY_POINT_NAMES)
+    shift = uv[names.index("nose_tip"), 0] - 0.5 * (uv[names.index("left_eye_inner_corner"), 0]
+                                                    + uv[names.index("right_eye_inner_corner"), 0])
+    assert np.sign(shift) == -np.sign(yaw) and abs(shift) > 10
+
+
+def test_visibility_sees_occlusion(template, texture):
+    """The exact ray test does call a key point hidden when the nose covers it."""
+    v = sy.place_template(template, np.zeros(len(template.parameters)), 650.0, (20.0, 0, 0))
+    mesh = sy.TexturedMesh(v, template.faces, template.uvs, texture)
+    rig = sy.make_general_rig((0.0, 0.0, 650.0), yaw_deg=25.0)    # 45 deg from the face's forward direction
+    cap = sy.render_capture(mesh, rig, template.key_points, config=sy.RenderConfig(supersampling=1))
+    assert cap.visible_left.all()
+    assert cap.visible_right.tolist() == [n != "right_eye_inner_corner" for n in io.KEY_POINT_NAMES]
+
+
+def test_make_test_capture_writes_the_dev_format(tmp_path):
+    t0 = time.perf_counter()
+    out = sy.make_test_capture(tmp_path / "cap", rig="general", conditions=sy.conditions_preset("hair,jpeg_artefacts"),
+                               seed=3)
+    elapsed = time.perf_counter() - t0
+    assert out == tmp_path / "cap"
+    cap = io.read_capture(out)
+    assert cap.calib.rig == "general" and cap.left_rgb.shape == (480, 640, 3)
+    meta = json.loads((out / "gt" / "meta.json").read_text())
+    assert meta["hard_conditions"] == ["hair", "jpeg_artefacts"]
+    assert meta["render_only_objects"]["names"] == ["hair"]
+    assert meta["renderer"]["camera_effects"]["right"]["jpeg_quality"] == 83
+    assert _blockiness(cap.left_rgb) > 1.05
+    for name in ("mesh.ply", "landmarks.json", "extrinsics.json", "depth_left.png", "mask_right.png"):
+        assert (out / "gt" / name).is_file()
+    assert "/" not in meta["name"] and str(tmp_path) not in (out / "gt" / "meta.json").read_text()
+    assert elapsed < 30.0      # about 1-2 s on an idle machine
+
+
+def test_make_hard_capture_cli(tmp_path):
+    mod = _load_pipeline("make_hard_capture")
+    out = tmp_path / "hard"
+    assert mod.main([str(out), "--conditions", "neck,hand,photometric_mismatch", "--rig", "calibrated", "--seed", "2",
+                     "--supersampling", "1"]) == 0
+    meta = json.loads((out / "gt" / "meta.json").read_text())
+    assert meta["hard_conditions"] == ["skin_clutter", "neck", "photometric_mismatch"]
+    assert meta["renderer"]["noise_sigma"] == [2.6, 2.1]
+    cap = io.read_capture(out)
+    assert cap.calib.rig == "calibrated" and cap.calib.R_right_from_left is not None
+    with pytest.raises(SystemExit):
+        mod.main([str(tmp_path / "x"), "--conditions", "hand,panel"])
