@@ -1,14 +1,10 @@
 """Shared fixtures: the template, the shared dev data (skipped when absent), tiny meshes."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-os.environ.setdefault("EGL_PLATFORM", "surfaceless")
-os.environ.setdefault("OPEN3D_CPU_RENDERING", "true")
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED = REPO.parent / "shared"
