@@ -161,3 +161,89 @@ def test_bad_input_rejected():
     from workbench.types import StageError
     with pytest.raises(StageError, match="texturing"):
         tx.bake_texture(v * [1, 1, -1], f, uv, [view], tx.TextureConfig(size_px=16))  # behind the camera
+
+
+def _brute_raster(p, f, shape, depth=None):
+    """Reference: every pixel centre against every triangle (barycentrics >= -1e-9), nearest 1/z."""
+    h, w = shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    x, y = xs.ravel().astype(float), ys.ravel().astype(float)
+    tri = np.full(h * w, -1)
+    best = np.full(h * w, -np.inf)
+    for t, (a, b, c) in enumerate(p[f]):
+        area = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
+        if abs(area) < 1e-12:
+            continue
+        l0 = ((b[0] - x) * (c[1] - y) - (c[0] - x) * (b[1] - y)) / area
+        l1 = ((c[0] - x) * (a[1] - y) - (a[0] - x) * (c[1] - y)) / area
+        l2 = 1 - l0 - l1
+        inside = (l0 >= -1e-9) & (l1 >= -1e-9) & (l2 >= -1e-9)
+        key = np.zeros(h * w) if depth is None else l0 / depth[f[t, 0]] + l1 / depth[f[t, 1]] + l2 / depth[f[t, 2]]
+        win = inside & (key > best)
+        tri[win], best[win] = t, key[win]
+    return tri.reshape(h, w)
+
+
+def test_rasterize_uv_layout_matches_brute_force(template):
+    S = 96
+    tri, bary = tx.rasterize(template.uvs * S - 0.5, template.faces, (S, S))
+    ref = _brute_raster(template.uvs * S - 0.5, template.faces, (S, S))
+    # shared edges may go to either neighbour: compare coverage exactly, ids off the edges
+    np.testing.assert_array_equal(tri >= 0, ref >= 0)
+    assert (tri == ref).mean() > 0.99
+    m = tri >= 0
+    p = (template.uvs * S - 0.5)[template.faces[tri[m]]]
+    ys, xs = np.nonzero(m)
+    np.testing.assert_allclose(np.einsum("kj,kjc->kc", bary[m], p), np.c_[xs, ys], atol=1e-6)
+
+
+def test_rasterize_with_depth_keeps_the_nearest():
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-5, 45, (60, 2))
+    z = rng.uniform(100, 200, 60)
+    f = rng.integers(0, 60, (25, 3))
+    tri, _ = tx.rasterize(p, f, (40, 40), depth=z)
+    ref = _brute_raster(p, f, (40, 40), depth=z)
+    np.testing.assert_array_equal(tri >= 0, ref >= 0)
+    assert (tri == ref).mean() > 0.995
+
+
+def _distorted_photo_of_plane(K, dist, half=60.0, z=Z_MM):
+    """The raw (distorted) image of the textured plane: each raw pixel's undistorted ray hits Z = z."""
+    import cv2
+
+    r, c = np.mgrid[0:H_PX, 0:W_PX].astype(float)
+    n = cv2.undistortPoints(np.stack([c.ravel(), r.ravel()], 1).reshape(-1, 1, 2), K, dist, None, np.eye(3), np.eye(3),
+                            (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(H_PX, W_PX, 2)
+    uv = np.stack([(n[..., 0] * z + half) / (2 * half), (n[..., 1] * z + half) / (2 * half)], -1)
+    img = np.where(((uv >= 0) & (uv <= 1)).all(-1)[..., None], pattern(uv), 0.0)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def test_bake_from_a_distorted_image_projects_through_the_lens():
+    dist = np.array([-0.25, 0.08, 0.0008, -0.0006, 0.0])
+    v, f, uv = plane(half=150.0)                     # fills most of the image, where distortion is large
+    img = _distorted_photo_of_plane(K, dist, half=150.0)
+    S = 128
+    want = pattern(texel_uvs(S))
+    errs = {}
+    for name, d in (("with lens model", dist), ("ignoring it", np.zeros(5))):
+        bake = tx.bake_texture(v, f, uv, [tx.View(img, K, dist=d)], tx.TextureConfig(size_px=S))
+        seen = bake.seen_mask
+        errs[name] = np.abs(bake.texture_rgb[seen].astype(float) - want[seen]).mean()
+    assert errs["with lens model"] < 1.0, errs
+    assert errs["ignoring it"] > 4 * errs["with lens model"], errs
+    # the photometric check renders through the same lens model
+    tex = np.clip(np.rint(pattern(texel_uvs(256))), 0, 255).astype(np.uint8)
+    e = tx.photometric_error(v, f, uv, tex, tx.View(img, K, dist=dist))
+    assert e["pixels"] > 1000 and e["mean_abs"] < 1.5, e
+
+
+def test_automatic_texture_size_follows_the_image_resolution():
+    v, f, uv = plane()
+    small = tx.View(photo_of_plane(), K)
+    assert tx.auto_texture_size(v, f, uv, [small]) == 256        # 120 mm seen at 1 px/mm: 120 px per UV unit
+    big = tx.View(np.zeros((960, 1280, 3), np.uint8), K * [[4, 4, 4], [4, 4, 4], [1, 1, 1]])
+    assert tx.auto_texture_size(v, f, uv, [small, big]) == 1024  # the sharpest view (480 px) decides
+    bake = tx.bake_texture(v, f, uv, [small])
+    assert bake.texture_rgb.shape == (256, 256, 3) and bake.stats["size_source"] == "auto"

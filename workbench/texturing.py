@@ -8,13 +8,17 @@ Two steps:
    xatlas splits vertices along chart seams, so :class:`UVLayout` carries ``vertex_map``:
    output vertex ``k`` is input vertex ``vertex_map[k]``.
 2. **Bake.** Every texel of the texture is a point on the surface: the mesh triangles are
-   rasterised in UV space at the texture resolution and camera-frame positions are
-   interpolated with the (exact, affine) UV barycentrics. Each texel point is projected into
-   each camera (OpenCV: ``u = fx X / Z + cx``, integer = pixel centre), tested for visibility
-   against that camera's depth buffer of the mesh (relative tolerance) and for facing the
-   camera, and the image is sampled bilinearly (``cv2.remap``). Texels seen by several
-   cameras are blended with weights ``cos(theta) ** blend_power`` (``theta``: angle between
-   the surface normal and the ray to the camera). Texels no camera saw (self-occluded,
+   rasterised in UV space at the texture resolution (:func:`rasterize`) and camera-frame
+   positions are interpolated with the (exact, affine) UV barycentrics. Each texel point is
+   projected into each camera with its lens model (``cv2.projectPoints`` with the capture's
+   ``dist``: the photos are raw, distorted images), tested for facing the camera and for
+   visibility against what that camera sees through its pixel centres
+   (:func:`workbench.rendering.visible_surface`, the renderer's ray casting, distortion
+   included), and the image is sampled bilinearly. The visibility test compares the depth at
+   which the pixel's own ray meets the texel's triangle plane with the depth of the first hit,
+   so it carries no slope error from the texel not lying on the pixel centre. Texels seen by
+   several cameras are blended with weights ``cos(theta) ** blend_power`` (``theta``: angle
+   between the surface normal and the ray to the camera). Texels no camera saw (self-occluded,
    grazing, outside the images) and the gutter between charts are filled by a push-pull
    pyramid (Gortler et al., "The Lumigraph", SIGGRAPH 1996, §3.3 pull-push), so there are
    no black holes on the face and bilinear lookups at chart borders do not bleed.
@@ -26,12 +30,13 @@ flips it. Camera poses are ``X_cam = R X_left + t`` (OpenCV ``stereoCalibrate``)
 of the mesh vertices (mm for calibrated rigs; for general rigs pass the stereo stage's ``R``
 and ``t`` scaled to the mesh unit).
 
-:func:`render_textured` is a small exact numpy rasteriser (perspective-correct UVs, bilinear
-texture lookup, same pixel convention) used to measure the photometric error of a bake by
-rendering the textured mesh back into a camera image; it does not shade.
+:func:`render_textured` renders the textured mesh back into a camera image, unshaded, through the
+same ray casting (perspective-correct UVs from the hits' barycentrics, bilinear lookup, same
+pixel convention and lens model), to measure the photometric error of a bake.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,34 +46,41 @@ from . import _checks
 from .types import StageError
 
 UV_SOURCES = ("template", "xatlas")
-_RASTER_CHUNK = 4_000_000  # (triangle, pixel) candidates per vectorised batch; ~200 MB peak
 
 
 @dataclass(frozen=True)
 class TextureConfig:
     """Settings of :func:`bake_texture`.
 
-    size_px             : texture width = height, texels (1024 keeps the ~250 px face sharp
-                          with margin; 512 is enough for the 640x480 dev set)
-    depth_tolerance_rel : a texel is visible if its depth exceeds the depth buffer by at most
-                          this fraction of the mesh's bounding-box diagonal (1 %: ~2 mm on a
-                          face, above rasterisation error, below the nose's self-occlusion)
+    size_px             : texture width = height, texels; None (default): the smallest power
+                          of two in [256, 4096] at which the median texel of the sharpest
+                          view covers at most ``max_texel_px`` pixels
+                          (:func:`auto_texture_size`: 512 for the 640x480 dev set, where a
+                          1024 texture only repeats the image at 0.26 px per texel)
+    max_texel_px        : the automatic size's bound on the median texel footprint, pixels
+                          (0.75: finer than the image's own detail, which bilinear lookup keeps)
+    depth_tolerance_rel : a texel is visible if its depth exceeds the first hit of the nearest
+                          pixel's ray by at most this fraction of the mesh's bounding-box
+                          diagonal (1 %: ~2 mm on a face; below the nose's self-occlusion)
     min_cos             : texels seen more obliquely than arccos(min_cos) are not sampled
                           (0.15: ~81 deg; grazing samples smear)
     blend_power         : view weight = cos(theta) ** blend_power
     fill                : "pushpull" (fill unseen texels and gutter) or "none" (leave black)
     """
 
-    size_px: int = 1024
+    size_px: int | None = None
+    max_texel_px: float = 0.75
     depth_tolerance_rel: float = 0.01
     min_cos: float = 0.15
     blend_power: float = 2.0
     fill: str = "pushpull"
 
     def __post_init__(self):
-        if isinstance(self.size_px, bool) or not isinstance(self.size_px, (int, np.integer)) \
-                or not 8 <= self.size_px <= 8192:
-            raise ValueError(f"size_px must be an int in [8, 8192]; got {self.size_px!r}")
+        if self.size_px is not None and (isinstance(self.size_px, bool) or not isinstance(self.size_px, (int, np.integer))
+                                         or not 8 <= self.size_px <= 8192):
+            raise ValueError(f"size_px must be None (automatic) or an int in [8, 8192]; got {self.size_px!r}")
+        if not 0 < self.max_texel_px <= 16:
+            raise ValueError(f"max_texel_px must be in (0, 16]; got {self.max_texel_px}")
         if not 0 < self.depth_tolerance_rel < 1:
             raise ValueError(f"depth_tolerance_rel must be in (0, 1); got {self.depth_tolerance_rel}")
         if not 0 <= self.min_cos < 1:
@@ -115,6 +127,8 @@ class View:
     name      : label for statistics ("left", "right")
     mask      : (h, w) bool or None; only pixels inside it are sampled (e.g. the skin mask, so a
                 mesh a little wider than the face does not pick up the background)
+    dist      : (5,) float64, OpenCV [k1, k2, p1, p2, k3] of ``image_rgb`` (raw, distorted
+                pixels); zeros for an undistorted image
     """
 
     image_rgb: np.ndarray
@@ -123,6 +137,7 @@ class View:
     t: np.ndarray = field(default_factory=lambda: np.zeros(3))
     name: str = "left"
     mask: np.ndarray | None = None
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
     def __post_init__(self):
         img = np.asarray(self.image_rgb)
@@ -132,6 +147,7 @@ class View:
         _checks.set_readonly(self, "K", (3, 3))
         _checks.set_readonly(self, "R", (3, 3))
         _checks.set_readonly(self, "t", (3,))
+        _checks.set_readonly(self, "dist", (5,))
         if self.mask is not None:
             _checks.set_readonly(self, "mask", img.shape[:2], bool)
         if np.abs(self.R @ self.R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(self.R) < 0:
@@ -146,6 +162,23 @@ class View:
         """(3,) camera centre in the left frame, ``-R^T t``."""
         return -self.R.T @ self.t
 
+    @property
+    def camera(self):
+        """This view as a :class:`workbench.rendering.ViewCamera` whose world is the left frame."""
+        from .rendering import ViewCamera
+
+        cam_from_left = np.eye(4)
+        cam_from_left[:3, :3], cam_from_left[:3, 3] = self.R, self.t
+        h, w = self.image_rgb.shape[:2]
+        return ViewCamera(self.K, cam_from_left, w, h, self.dist)
+
+    def project(self, points_left: np.ndarray) -> np.ndarray:
+        """(k, 3) left-frame points -> (k, 2) raw image pixels (OpenCV, lens distortion included)."""
+        from .rendering import _project_cam
+
+        return _project_cam(self.to_cam(np.asarray(points_left, float)), self.K,
+                            self.dist if np.any(self.dist) else None)
+
 
 @dataclass(frozen=True, eq=False)
 class BakeResult:
@@ -154,7 +187,7 @@ class BakeResult:
     texture_rgb  : (S, S, 3) uint8
     chart_mask   : (S, S) bool, texel centre lies on a mesh triangle in UV space
     seen_mask    : (S, S) bool, texel sampled by at least one camera (else filled)
-    weights      : dict view name -> (S, S) float64 blend weight (0 where not seen)
+    weights      : dict view name -> (S, S) float32 blend weight (0 where not seen)
     stats        : dict of plain numbers (texel counts and fractions per view)
     """
 
@@ -250,7 +283,16 @@ def check_mesh(vertices, faces, name: str = "mesh") -> tuple[np.ndarray, np.ndar
 
 
 def rasterize(points_px, faces, shape, depth=None) -> tuple[np.ndarray, np.ndarray]:
-    """Rasterise triangles at pixel centres, optionally with a depth buffer.
+    """Rasterise 2-D triangles at pixel centres, optionally with a depth test.
+
+    A pixel centre belongs to a triangle when its screen-space barycentrics are all >= -1e-9.
+    Without ``depth`` the triangles are taken not to overlap (a UV atlas); every triangle is
+    filled with its id by ``cv2.fillPoly`` and each pixel's barycentrics are computed for that
+    candidate; the pixels where the candidate is wrong (and the 1-pixel rim around the filled
+    area) are settled exactly by rays cast at the triangles in a
+    :class:`workbench.closest.MeshScene`. With ``depth`` each triangle is lifted to
+    ``(x, y, 1 / depth)`` -- planar, since ``1 / Z`` is affine in screen space -- and rays down
+    the third axis find the nearest triangle at every pixel centre in the filled area.
 
     Parameters
     ----------
@@ -259,8 +301,8 @@ def rasterize(points_px, faces, shape, depth=None) -> tuple[np.ndarray, np.ndarr
     faces : (m, 3) int
     shape : (h, w)
     depth : (n,) float, optional
-        Vertex depths (> 0); the nearest triangle wins (1 / depth is interpolated, which is
-        exact for a perspective camera). Without it, triangles are assumed not to overlap.
+        Vertex depths (> 0); the nearest triangle wins. Triangles with a vertex at depth <= 0
+        are dropped.
 
     Returns
     -------
@@ -274,77 +316,115 @@ def rasterize(points_px, faces, shape, depth=None) -> tuple[np.ndarray, np.ndarr
     (10, [1.0, 0.0, 0.0])
     """
     p_all = _checks.as_array(points_px, "points_px", (-1, 2))
-    f = _checks.as_array(faces, "faces", (-1, 3), np.int64)
+    f_all = _checks.as_array(faces, "faces", (-1, 3), np.int64)
     h, w = int(shape[0]), int(shape[1])
-    tri_id = np.full(h * w, -1, np.int64)
-    bary = np.zeros((h * w, 3))
-    zbuf = np.full(h * w, np.inf)
-    iz_all = None
+    if len(f_all) and (f_all.min() < 0 or f_all.max() >= len(p_all)):
+        raise ValueError(f"faces must index [0, {len(p_all)}); got range [{f_all.min()}, {f_all.max()}]")
+    iz = None
     if depth is not None:
         z = _checks.as_array(depth, "depth", (len(p_all),))
-        iz_all = 1.0 / np.where(z > 0, z, np.nan)
-    p = p_all[f]                                                    # (m, 3, 2)
-    lo = np.maximum(np.ceil(p.min(1) - 1e-9), 0).astype(np.int64)   # (m, 2)
-    hi = np.minimum(np.floor(p.max(1) + 1e-9), [w - 1, h - 1]).astype(np.int64)
+        iz = 1.0 / np.where(z > 0, z, np.nan)
+    ys, xs, t, lam = _raster_sparse(p_all, f_all, h, w, iz)
+    tri_id = np.full((h, w), -1, np.int64)
+    bary = np.zeros((h, w, 3))
+    tri_id[ys, xs] = t
+    bary[ys, xs] = lam
+    return tri_id, bary
+
+
+def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None):
+    """The covered pixels of :func:`rasterize`: rows, columns (k,) int64, triangle (k,) int64,
+    barycentrics (k, 3) float64, in row-major pixel order."""
+    import cv2
+
+    from .closest import MeshScene
+
+    p = p_all[f_all]                                                 # (m, 3, 2)
     area = ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
-            - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))  # (m,) twice signed area
-    bw, bh = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
-    ok = (bw > 0) & (bh > 0) & (np.abs(area) > 1e-12) & np.isfinite(p).all((1, 2))
-    if iz_all is not None:
-        ok &= np.isfinite(iz_all[f]).all(1)
+            - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))  # (m,) twice the signed area
+    ok = (np.abs(area) > 1e-12) & np.isfinite(p).all((1, 2))
+    if iz is not None:
+        ok &= np.isfinite(iz[f_all]).all(1)
+    fixed = np.rint(np.nan_to_num(p) * 16)                            # 4 bits of sub-pixel position
+    ok &= (np.abs(fixed) < 2 ** 30).all((1, 2))
     ids = np.flatnonzero(ok)
-    count = (bw * bh)[ids]
-    # batches of triangles with at most ~_RASTER_CHUNK candidate pixels each
-    csum = np.cumsum(count)
-    bounds = [0]
-    while bounds[-1] < len(ids):
-        base = csum[bounds[-1] - 1] if bounds[-1] > 0 else 0
-        bounds.append(max(int(np.searchsorted(csum, base + _RASTER_CHUNK, side="right")), bounds[-1] + 1))
-    for start, stop in zip(bounds[:-1], bounds[1:]):
-        sel, cnt = ids[start:stop], count[start:stop]
-        tri = np.repeat(sel, cnt)                                   # (k,)
-        local = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        x = lo[tri, 0] + local % bw[tri]
-        y = lo[tri, 1] + local // bw[tri]
-        (ax, ay), (bx, by), (cx, cy) = (p[tri, k].T for k in range(3))
-        l0 = ((bx - x) * (cy - y) - (cx - x) * (by - y)) / area[tri]
-        l1 = ((cx - x) * (ay - y) - (ax - x) * (cy - y)) / area[tri]
-        l2 = 1.0 - l0 - l1
-        inside = (l0 >= -1e-9) & (l1 >= -1e-9) & (l2 >= -1e-9)
-        tri, x, y = tri[inside], x[inside], y[inside]
-        lam = np.stack([l0[inside], l1[inside], l2[inside]], 1)     # (k, 3)
-        pix = y * w + x
-        if iz_all is None:
-            tri_id[pix] = tri
-            bary[pix] = lam
-            continue
-        zk = 1.0 / np.einsum("kj,kj->k", lam, iz_all[f[tri]])       # (k,) exact depth
-        order = np.lexsort((zk, pix))
-        pix, zk, tri, lam = pix[order], zk[order], tri[order], lam[order]
-        first = np.r_[True, pix[1:] != pix[:-1]]
-        pix, zk, tri, lam = pix[first], zk[first], tri[first], lam[first]
-        win = zk < zbuf[pix]
-        zbuf[pix[win]] = zk[win]
-        tri_id[pix[win]] = tri[win]
-        bary[pix[win]] = lam[win]
-    return tri_id.reshape(h, w), bary.reshape(h, w, 3)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    if len(ids) == 0:
+        return empty
+    fixed = fixed[ids].astype(np.int32)
+    # edge functions: barycentric j of (x, y) = e[t, j, 0] x + e[t, j, 1] y + e[t, j, 2]
+    a_, b_, c_ = p[:, 0], p[:, 1], p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(ok, 1.0 / area, 0.0)
+    e = np.zeros((len(p), 3, 3))
+    for j, (q, r) in enumerate(((b_, c_), (c_, a_), (a_, b_))):
+        e[:, j, 0] = (q[:, 1] - r[:, 1]) * inv
+        e[:, j, 1] = (r[:, 0] - q[:, 0]) * inv
+        e[:, j, 2] = (q[:, 0] * r[:, 1] - r[:, 0] * q[:, 1]) * inv
+
+    def bary_of(t, x, y):
+        et = e[t]                                                     # (k, 3, 3)
+        return et[:, :, 0] * x[:, None] + et[:, :, 1] * y[:, None] + et[:, :, 2]
+
+    # candidate ids (+1, 0 = none) from OpenCV's polygon filler
+    cand = np.zeros((h, w), np.int32)
+    if iz is None:
+        for i, poly in zip(ids, fixed):
+            cv2.fillPoly(cand, [poly], int(i) + 1, lineType=cv2.LINE_8, shift=4)
+    else:   # one call per triangle: fillPoly with several contours leaves their overlaps empty (even-odd)
+        for poly in fixed:
+            cv2.fillConvexPoly(cand, poly, 1, lineType=cv2.LINE_8, shift=4)
+    filled = cand > 0
+    rim = cv2.dilate(filled.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+    tri = np.full((h, w), -1, np.int64)
+    lam_img = {}                                                      # name -> (rows, cols, barycentrics)
+    if iz is None:
+        ys, xs = np.nonzero(filled)
+        t = cand[ys, xs].astype(np.int64) - 1                         # (k,) candidate triangle
+        lam = bary_of(t, xs.astype(float), ys.astype(float))
+        good = (lam >= -1e-9).all(1)
+        tri[ys[good], xs[good]] = t[good]
+        lam_img["fill"] = (ys[good], xs[good], lam[good])
+        settle = rim & (tri < 0)
+    else:
+        settle = rim
+    sy, sx = np.nonzero(settle)
+    if len(sy):
+        # exact answer by rays down the third axis at the lifted triangles
+        third = np.zeros(len(p_all)) if iz is None else np.nan_to_num(iz, nan=0.0)
+        top = float(third.max()) if iz is not None else 0.0
+        lifted = np.column_stack([p_all, third / top if top > 0 else third])   # third axis in [0, 1]
+        scene = MeshScene(lifted, f_all[ids])
+        org = np.column_stack([sx, sy, np.full(len(sx), 2.0)]).astype(float)
+        hits = scene.cast(org, np.broadcast_to([0.0, 0.0, -1.0], org.shape))
+        hit = hits.hit
+        t = ids[hits.face_ids[hit]]
+        hy, hx = sy[hit], sx[hit]
+        lam = bary_of(t, hx.astype(float), hy.astype(float))
+        # Embree decided inside in float32: accept its triangle up to that precision
+        keep = (lam >= -1e-5).all(1)
+        lam = np.clip(lam[keep], 0.0, None)
+        tri[hy[keep], hx[keep]] = t[keep]
+        lam_img["rays"] = (hy[keep], hx[keep], lam / lam.sum(1, keepdims=True))
+    if not lam_img:
+        return empty
+    ys, xs, lam = (np.concatenate(z) for z in zip(*lam_img.values()))   # two disjoint sets
+    order = np.argsort(ys * w + xs, kind="stable")
+    ys, xs, lam = ys[order], xs[order], lam[order]
+    return ys, xs, tri[ys, xs], lam
 
 
-def depth_buffer(vertices_cam, faces, K, shape) -> np.ndarray:
-    """(h, w) float64 depth Z of the nearest mesh surface at each pixel centre, inf elsewhere.
+def depth_buffer(vertices_cam, faces, K, shape, dist=None) -> np.ndarray:
+    """(h, w) float64 depth Z of the nearest mesh surface through each pixel centre, inf elsewhere.
 
-    ``vertices_cam`` are in that camera's frame; triangles with a vertex at Z <= 0 are dropped.
+    ``vertices_cam`` are in that camera's frame; ``dist`` (5,) is its OpenCV lens distortion
+    (the pixels are raw, distorted ones). Rays are cast by :func:`workbench.rendering.visible_surface`.
     """
-    v = _checks.as_array(vertices_cam, "vertices_cam", (-1, 3))
-    f = _checks.as_array(faces, "faces", (-1, 3), np.int64)
-    f = f[(v[f, 2] > 0).all(1)]
-    z = np.where(v[:, 2] > 0, v[:, 2], 1.0)
-    px = (v @ np.asarray(K, float).T)[:, :2] / z[:, None]
-    tri, bary = rasterize(px, f, shape, depth=z)
-    out = np.full(tri.shape, np.inf)
-    m = tri >= 0
-    out[m] = 1.0 / np.einsum("kj,kj->k", bary[m], 1.0 / z[f[tri[m]]])
-    return out
+    from .rendering import ViewCamera, visible_surface
+
+    h, w = int(shape[0]), int(shape[1])
+    cam = ViewCamera(np.asarray(K, float), np.eye(4), w, h, None if dist is None else np.asarray(dist, float))
+    return visible_surface(vertices_cam, faces, cam).depth_mm
 
 
 def vertex_normals(vertices, faces) -> np.ndarray:
@@ -386,42 +466,69 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     """
     import cv2
 
+    from .rendering import sample_bilinear, visible_surface
+
     v, f = check_mesh(vertices_left, faces)
     uv = _checks.as_array(uvs, "uvs", (len(v), 2))
     views = list(views)
     if not views or not all(isinstance(x, View) for x in views):
         raise ValueError(f"views must be a non-empty sequence of View; got {[type(x).__name__ for x in views]}")
-    S = int(config.size_px)
-    tri, bary = rasterize(uv * S - 0.5, f, (S, S))
-    chart = tri >= 0
-    fk = f[tri[chart]]                                             # (k, 3)
-    lam = bary[chart]                                              # (k, 3)
-    X = np.einsum("kj,kjc->kc", lam, v[fk])                        # (k, 3) texel points, left frame
-    nrm = np.einsum("kj,kjc->kc", lam, vertex_normals(v, f)[fk])
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    S = int(config.size_px) if config.size_px is not None else auto_texture_size(v, f, uv, views, config.max_texel_px)
+    rows, cols, tk, lam = _raster_sparse(uv * S - 0.5, f, S, S)     # the chart's texels
+    chart = np.zeros((S, S), bool)
+    chart[rows, cols] = True
+    chart_idx = rows * S + cols                                    # (k,)
+    # per-texel values are affine in the barycentrics: float32 sums of per-triangle rows
+    l0, l1, l2 = (lam[:, j:j + 1].astype(np.float32) for j in range(3))   # (k, 1) each
+    i0, i1, i2 = (f[tk, j] for j in range(3))                       # (k,) vertex of each corner
+
+    def interp(per_vertex):                                        # (n, c) -> (k, c) float32
+        pv = np.asarray(per_vertex, np.float32)
+        out = np.take(pv, i0, axis=0)                              # take: ~5x faster than pv[i0]
+        out *= l0
+        for lj, ij in ((l1, i1), (l2, i2)):
+            g = np.take(pv, ij, axis=0)
+            g *= lj
+            out += g
+        return out
+
+    vn = vertex_normals(v, f)
+    a_, b_, c_ = (v[f[:, j]] for j in range(3))
+    face_n = np.cross(b_ - a_, c_ - a_)                            # (m, 3), for the plane test
     tol = config.depth_tolerance_rel * float(np.linalg.norm(v.max(0) - v.min(0)))
 
     per_view = []
     for view in views:
         h, w = view.image_rgb.shape[:2]
-        Xc = view.to_cam(X)                                        # (k, 3)
-        nc = nrm @ view.R.T
+        cam = view.camera
+        vc = view.to_cam(v)                                        # (n, 3) float64, this camera
+        Xc = interp(vc)                                            # (k, 3) texel points
         z = Xc[:, 2]
         front = z > 0
-        zs = np.where(front, z, 1.0)
-        px = (Xc @ view.K.T)[:, :2] / zs[:, None]                  # (k, 2) OpenCV pixels
-        ray = -Xc / np.maximum(np.linalg.norm(Xc, axis=1, keepdims=True), 1e-300)
-        cos = np.einsum("kc,kc->k", nc, ray)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            px = _project_cam_f32(Xc, view.K, view.dist)           # (k, 2) raw pixels
+        px = np.where(front[:, None] & np.isfinite(px), px, np.float32(-1e9))
+        nc = interp(vn @ view.R.T)                                 # (k, 3) smooth normals, camera frame
+        cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(
+            np.sqrt(np.einsum("kc,kc->k", nc, nc) * np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
         inside = front & (px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)
-        zb = depth_buffer(view.to_cam(v), f, view.K, (h, w))
+        zb = visible_surface(v, f, cam).depth_mm
         # pixels whose 3x3 neighbourhood is all mesh: silhouette pixels mix in the background
         interior = np.isfinite(zb)
         if view.mask is not None:
             interior &= view.mask
-        interior = cv2.erode(interior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        interior = cv2.erode(interior.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
         col = np.clip(np.rint(px[:, 0]), 0, w - 1).astype(np.int64)
         row = np.clip(np.rint(px[:, 1]), 0, h - 1).astype(np.int64)
-        unoccluded = inside & (z <= zb[row, col] + tol) & interior[row, col]
+        # depth at which the nearest pixel's own ray meets the texel's triangle plane: the
+        # texel is not on that ray, so its own depth would carry the surface's slope
+        xn, yn = cam._normalised(col.astype(float), row.astype(float))
+        ncf = np.take((face_n @ view.R.T).astype(np.float32), tk, axis=0)   # (k, 3) face normals, camera
+        num = np.einsum("kc,kc->k", ncf, Xc)
+        den = ncf[:, 0] * xn.astype(np.float32) + ncf[:, 1] * yn.astype(np.float32) + ncf[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z_plane = np.where(np.abs(den) > 1e-6 * np.abs(num) / np.maximum(np.abs(z), 1e-30), num / den, z)
+        unoccluded = inside & (z_plane <= zb[row, col] + tol) & interior[row, col]
         per_view.append((view, px, cos, inside, unoccluded))
 
     flipped = False
@@ -429,19 +536,19 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     if all_cos.size and np.median(all_cos) < 0:
         flipped = True  # winding reversed: normals point into the head
 
-    texture = np.zeros((S, S, 3))
-    wsum = np.zeros(S * S)
-    acc = np.zeros((S * S, 3))
-    weights, stats = {}, {"size_px": S, "chart_texels": int(chart.sum()), "normals_flipped": flipped}
-    chart_idx = np.flatnonzero(chart.ravel())
+    wsum = np.zeros(S * S, np.float32)
+    acc = np.zeros((S * S, 3), np.float32)
+    weights, stats = {}, {"size_px": S, "size_source": "config" if config.size_px is not None else "auto",
+                          "chart_texels": int(chart.sum()), "normals_flipped": flipped}
     for view, px, cos, inside, unoccluded in per_view:
         c = -cos if flipped else cos
         ok = unoccluded & (c > config.min_cos)
-        wgt = np.where(ok, np.clip(c, 0, 1) ** config.blend_power, 0.0)
-        sample = _bilinear(view.image_rgb, px)
-        acc[chart_idx] += wgt[:, None] * sample
-        wsum[chart_idx] += wgt
-        wimg = np.zeros(S * S)
+        wgt = np.where(ok, np.clip(c, 0, 1) ** config.blend_power, 0.0).astype(np.float32)
+        sample = sample_bilinear(view.image_rgb.astype(np.float32), px[ok])   # float: no rounding
+        idx = chart_idx[ok]
+        acc[idx] += wgt[ok, None] * sample
+        wsum[idx] += wgt[ok]
+        wimg = np.zeros(S * S, np.float32)
         wimg[chart_idx] = wgt
         weights[view.name] = wimg.reshape(S, S)
         stats[f"{view.name}_in_image_fraction"] = float(inside.mean()) if len(inside) else 0.0
@@ -450,7 +557,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     if not seen.any():
         raise StageError("texturing", f"no texel of the {len(chart_idx)} on the mesh is visible in any of "
                          f"{len(views)} views (mesh behind the cameras or outside the images?)")
-    texture = texture.reshape(-1, 3)
+    texture = np.zeros((S * S, 3), np.float32)
     texture[seen] = acc[seen] / wsum[seen, None]
     texture = texture.reshape(S, S, 3)
     seen = seen.reshape(S, S)
@@ -461,19 +568,62 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     return BakeResult(np.clip(np.rint(texture), 0, 255).astype(np.uint8), chart, seen, weights, stats)
 
 
-def _bilinear(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
-    """(k, 2) OpenCV pixel positions -> (k, 3) float64 bilinear samples (``cv2.remap``, border
-    replicated). The maps are laid out as rows of 1024 because remap needs sides < 32767."""
+def auto_texture_size(vertices_left, faces, uvs, views, max_texel_px: float = 0.75) -> int:
+    """The texture size a bake needs: the smallest power of two in [256, 4096] at which the
+    median texel (area-weighted over the triangles in front of the camera) covers at most
+    ``max_texel_px`` pixels in the view that sees the surface largest.
+
+    Examples
+    --------
+    >>> K = np.array([[500.0, 0, 160], [0, 500, 120], [0, 0, 1]])
+    >>> v = np.array([[-60.0, -60, 500], [60, -60, 500], [60, 60, 500], [-60, 60, 500]])
+    >>> uv = np.array([[0.0, 0], [1, 0], [1, 1], [0, 1]])
+    >>> auto_texture_size(v, [[0, 1, 2], [0, 2, 3]], uv, [View(np.zeros((240, 320, 3), np.uint8), K)])
+    256
+    """
+    v, f = check_mesh(vertices_left, faces)
+    uv = _checks.as_array(uvs, "uvs", (len(v), 2))
+
+    def area(q):                                                   # (m, 3, 2) -> (m,)
+        return 0.5 * np.abs((q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1])
+                            - (q[:, 2, 0] - q[:, 0, 0]) * (q[:, 1, 1] - q[:, 0, 1]))
+
+    a_uv = area(uv[f])
+    best = 0.0
+    for view in views:
+        vc = view.to_cam(v)
+        ok = (vc[f, 2] > 0).all(1) & (a_uv > 1e-12)
+        if not ok.any():
+            continue
+        a_px = area(view.project(v)[f[ok]])
+        r = np.sqrt(a_px / a_uv[ok])                                # pixels per unit of UV
+        order = np.argsort(r, kind="stable")
+        cw = np.cumsum(a_uv[ok][order])
+        best = max(best, float(r[order][np.searchsorted(cw, 0.5 * cw[-1])]))
+    need = best / max_texel_px                                     # texels per unit of UV
+    return int(min(4096, max(256, 2 ** math.ceil(math.log2(max(need, 1.0))))))
+
+
+def _project_cam_f32(p_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(k, 3) float32 camera-frame points -> (k, 2) float32 raw pixels (OpenCV lens model)."""
+    if not np.any(dist):
+        z = p_cam[:, 2]
+        K = K.astype(np.float32)
+        return np.stack([K[0, 0] * p_cam[:, 0] / z + K[0, 1] * p_cam[:, 1] / z + K[0, 2],
+                         K[1, 1] * p_cam[:, 1] / z + K[1, 2]], 1)
     import cv2
 
-    k = len(px)
-    cols = 1024
-    rows = max(1, -(-k // cols))
-    maps = np.zeros((rows * cols, 2), np.float32)
-    maps[:k] = px
-    maps = maps.reshape(rows, cols, 2)
-    out = cv2.remap(image_rgb, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(rows * cols, -1)[:k].astype(np.float64)
+    out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
+                               np.zeros(3), K, np.asarray(dist, np.float64))
+    return out.reshape(-1, 2).astype(np.float32)
+
+
+def _bilinear(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """(k, 2) OpenCV pixel positions -> (k, 3) float64 bilinear samples (border replicated);
+    :func:`workbench.rendering.sample_bilinear`."""
+    from .rendering import sample_bilinear
+
+    return sample_bilinear(image_rgb, px).astype(np.float64)
 
 
 def push_pull_fill(image, known) -> np.ndarray:
@@ -489,7 +639,7 @@ def push_pull_fill(image, known) -> np.ndarray:
 
     Returns
     -------
-    (h, w, c) or (h, w) float64, equal to ``image`` where ``known``
+    (h, w, c) or (h, w) float32, equal to ``image`` where ``known``
 
     Examples
     --------
@@ -500,7 +650,7 @@ def push_pull_fill(image, known) -> np.ndarray:
     """
     import cv2
 
-    img = np.asarray(image, np.float64)
+    img = np.asarray(image, np.float32)
     squeeze = img.ndim == 2
     if squeeze:
         img = img[:, :, None]
@@ -509,27 +659,27 @@ def push_pull_fill(image, known) -> np.ndarray:
         raise ValueError(f"known must have shape {img.shape[:2]}; got {m.shape}")
     if not m.any():
         raise ValueError("known must mark at least one pixel; got none")
-    # pull: weighted 2x2 averages
-    levels = [(img * m[:, :, None], m.astype(np.float64))]
-    while max(levels[-1][1].shape) > 1:
-        c, wt = levels[-1]
-        h, w = wt.shape
-        H, W = (h + 1) // 2, (w + 1) // 2
-        cp = np.zeros((2 * H, 2 * W, c.shape[2]))
-        wp = np.zeros((2 * H, 2 * W))
-        cp[:h, :w], wp[:h, :w] = c, wt
-        c2 = cp.reshape(H, 2, W, 2, -1).sum((1, 3))
-        w2 = wp.reshape(H, 2, W, 2).sum((1, 3))
-        levels.append((c2, w2))
+    nc = img.shape[2]
+    # pull: weighted 2x2 sums; colour and weight travel together as the last channel
+    cw = np.concatenate([img * m[:, :, None], m[:, :, None].astype(np.float32)], axis=2)
+    levels = [cw]
+    while max(levels[-1].shape[:2]) > 1:
+        c = levels[-1]
+        h, w = c.shape[:2]
+        if h % 2 or w % 2:
+            c = np.pad(c, ((0, h % 2), (0, w % 2), (0, 0)))
+        H, W = c.shape[0] // 2, c.shape[1] // 2
+        levels.append(c.reshape(H, 2, W, 2, nc + 1).sum((1, 3)))
     # push: from the coarsest, fill where a level has no weight
-    c, wt = levels[-1]
-    filled = c / np.maximum(wt, 1e-300)[:, :, None]
-    for c, wt in reversed(levels[:-1]):
-        h, w = wt.shape
+    c = levels[-1]
+    filled = c[:, :, :nc] / np.maximum(c[:, :, nc:], 1e-30)
+    for c in reversed(levels[:-1]):
+        h, w = c.shape[:2]
         up = cv2.resize(filled, (2 * filled.shape[1], 2 * filled.shape[0]), interpolation=cv2.INTER_LINEAR)
         up = up.reshape(2 * filled.shape[0], 2 * filled.shape[1], -1)[:h, :w]
-        mean = c / np.maximum(wt, 1e-300)[:, :, None]
-        alpha = np.minimum(wt, 1.0)[:, :, None]   # a level's pixel with any full weight is kept
+        wt = c[:, :, nc:]
+        mean = c[:, :, :nc] / np.maximum(wt, 1e-30)
+        alpha = np.minimum(wt, 1.0)   # a level's pixel with any full weight is kept
         filled = alpha * mean + (1 - alpha) * up
     out = np.where(m[:, :, None], img, filled)
     return out[:, :, 0] if squeeze else out
@@ -538,16 +688,18 @@ def push_pull_fill(image, known) -> np.ndarray:
 # ----------------------------------------------------------------------------- high level
 
 
-def left_view(capture) -> View:
-    """The left camera of a :class:`workbench.io.Capture` as a :class:`View`."""
-    return View(capture.left_rgb, capture.calib.K_left, name="left")
+def left_view(capture, mask=None) -> View:
+    """The left camera of a :class:`workbench.io.Capture` as a :class:`View` (lens distortion
+    from ``calib.dist_left``: the image stays raw)."""
+    return View(capture.left_rgb, capture.calib.K_left, name="left", mask=_raw_mask(mask, capture.left_rgb),
+                dist=capture.calib.dist_left)
 
 
-def right_view(capture, R=None, t=None) -> View:
+def right_view(capture, R=None, t=None, mask=None) -> View:
     """The right camera of a capture; ``R``, ``t`` (``X_right = R X_left + t``) default to calib.
 
-    Parallel rigs carry them in ``calib.json``. For general rigs pass the stereo stage's
-    estimate with ``t`` scaled to the mesh unit; without it a ValueError says so.
+    Rigs with a known pose carry them in ``calib.json``. For general rigs pass the stereo
+    stage's estimate with ``t`` scaled to the mesh unit; without it a ValueError says so.
     """
     calib = capture.calib
     if R is None or t is None:
@@ -555,7 +707,17 @@ def right_view(capture, R=None, t=None) -> View:
             raise ValueError(f"{capture.path}: rig {calib.rig!r} has no right-camera pose in calib.json; "
                              "pass R and t (X_right = R X_left + t, mesh units) from the stereo stage")
         R, t = calib.R_right_from_left, calib.t_right_from_left_mm
-    return View(capture.right_rgb, calib.K_right, np.asarray(R, float), np.asarray(t, float), name="right")
+    return View(capture.right_rgb, calib.K_right, np.asarray(R, float), np.asarray(t, float), name="right",
+                mask=_raw_mask(mask, capture.right_rgb), dist=calib.dist_right)
+
+
+def _raw_mask(mask, image):
+    """A mask to sample the raw image through, or None when it is absent or on another pixel
+    grid (a working image of another size cannot be used as is)."""
+    if mask is None:
+        return None
+    m = np.asarray(mask, bool)
+    return m if m.shape == image.shape[:2] else None
 
 
 def texture_mesh(vertices_left, faces, views, template=None, config: TextureConfig = TextureConfig()
@@ -586,28 +748,23 @@ def texture_mesh(vertices_left, faces, views, template=None, config: TextureConf
 def render_textured(vertices_left, faces, uvs, texture_rgb, view: View) -> tuple[np.ndarray, np.ndarray]:
     """Render a textured mesh (unshaded) into a view's image grid.
 
-    Returns ``(rgb (h, w, 3) float64 in 0..255, coverage (h, w) bool)``: perspective-correct
-    UVs at pixel centres and a bilinear texture lookup with texel centres at (j + 0.5) / S.
+    Returns ``(rgb (h, w, 3) float64 in 0..255, coverage (h, w) bool)``: one ray per pixel
+    centre (lens distortion included), the UV of the hit point from its barycentrics
+    (perspective-correct) and a bilinear texture lookup with texel centres at (j + 0.5) / S.
     """
-    import cv2
+    from .rendering import sample_bilinear, visible_surface
 
     v, f = check_mesh(vertices_left, faces)
     uv = _checks.as_array(uvs, "uvs", (len(v), 2))
     tex = np.asarray(texture_rgb)
     h, w = view.image_rgb.shape[:2]
-    vc = view.to_cam(v)
-    f = f[(vc[f, 2] > 0).all(1)]
-    z = np.where(vc[:, 2] > 0, vc[:, 2], 1.0)
-    px = (vc @ view.K.T)[:, :2] / z[:, None]
-    tri, bary = rasterize(px, f, (h, w), depth=z)
-    cov = tri >= 0
-    fk = f[tri[cov]]
-    wgt = bary[cov] / z[fk]                                        # perspective-correct weights
-    wgt /= wgt.sum(1, keepdims=True)
-    uvk = np.einsum("kj,kjc->kc", wgt, uv[fk])
+    hits = visible_surface(v, f, view.camera)
+    cov = hits.triangle_ids >= 0
+    fk = f[hits.triangle_ids[cov]]
+    uvk = np.einsum("kj,kjc->kc", hits.barycentric[cov], uv[fk])
     S_h, S_w = tex.shape[:2]
     out = np.zeros((h, w, 3))
-    out[cov] = _bilinear(tex, uvk * [S_w, S_h] - 0.5)
+    out[cov] = sample_bilinear(tex.astype(np.float32), uvk * [S_w, S_h] - 0.5)
     return out, cov
 
 
@@ -700,8 +857,8 @@ def texture_reconstruction(out_dir, rec, capture, config: TextureConfig = Textur
     capture : workbench.io.Capture
     config : TextureConfig
     blend_right : bool
-        Also blend the right view (parallel rigs only: their pose is in calib.json; general rigs
-        stay left-only). Measured on a synthetic rig with a held-out third camera (yaw ~15 deg):
+        Also blend the right view (rigs whose pose is in calib.json; general rigs stay
+        left-only). The images are sampled raw, through the calibration's lens distortion. Measured on a synthetic rig with a held-out third camera (yaw ~15 deg):
         mean abs error 1.80 -> 1.58 grey levels with exact geometry, 4.46 -> 3.03 with a mis-fitted
         mesh; the price is a softer texture in the left view itself (1.04 -> 1.54).
 
@@ -710,10 +867,9 @@ def texture_reconstruction(out_dir, rec, capture, config: TextureConfig = Textur
     TexturedMesh
     """
     sparse = rec.sparse
-    views = [View(capture.left_rgb, capture.calib.K_left, name="left", mask=sparse.skin_left.mask)]
+    views = [left_view(capture, mask=sparse.skin_left.mask)]
     if blend_right and capture.calib.R_right_from_left is not None:
-        r = right_view(capture)
-        views.append(View(r.image_rgb, r.K, r.R, r.t, name="right", mask=sparse.skin_right.mask))
+        views.append(right_view(capture, mask=sparse.skin_right.mask))
     tm = texture_mesh(rec.vertices_cam_mm, rec.template.faces, views, rec.template, config)
     write_textured_obj(out_dir, tm.vertices, tm.faces, tm.uvs, tm.texture_rgb)
     return tm
