@@ -3,11 +3,14 @@
 Usage::
 
     python pipelines/animate.py RECONSTRUCT_DIR --out OUT_DIR [--steps N]
-        [--transfer percentage|deformation] [--texture-size PX] [--no-validate]
+        [--transfer percentage|deformation] [--texture-size PX] [--capture CAPTURE_DIR] [--no-validate]
 
 Reads RECONSTRUCT_DIR/face.ply (fitted mesh, left camera frame, mm, template connectivity),
 params.json (``template``, ``capture_dir``, ``camera_from_template``) and the texture
-(face_texture.png if present, else baked here from the capture's left image). Writes into
+(face_texture.png if present, else baked here from the capture's images). ``capture_dir`` in
+params.json is the capture folder relative to RECONSTRUCT_DIR, so a run folder moved together
+with its capture still works; --capture overrides it. Outputs name their inputs relative to
+OUT_DIR, never by an absolute path. Writes into
 OUT_DIR: ``emotions/<name>.ply`` (face.ply's connectivity and vertex order, camera frame),
 ``avatar.glb`` (textured neutral + one morph target per emotion, upright in glTF's y-up
 frame), ``emotions_grid.png``, ``interpolation_strip.png``, ``animate.json`` (timings and the
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import shutil
 import subprocess
 import sys
@@ -52,25 +56,52 @@ def _load_reconstruction(rdir: Path):
     return params, template, sim, verts
 
 
-def _texture(rdir: Path, params: dict, template, verts, size_px: int, timings: dict) -> tuple[np.ndarray, dict]:
+def _relative(path: Path, start: Path) -> str:
+    """``path`` as the outputs name it: relative, never an absolute path of this machine."""
+    from workbench.report import display_path
+
+    return display_path(path, start)
+
+
+def resolve_capture_dir(rdir: Path, params: dict, capture_dir: Path | None = None) -> Path:
+    """The capture folder of a reconstruction: ``capture_dir`` if given, else params.json's
+    ``capture_dir`` taken relative to the reconstruct folder ``rdir``; ValueError naming what to
+    pass when neither is a capture folder."""
+    if capture_dir is not None:
+        cand = Path(capture_dir)
+        if not (cand / "calib.json").is_file():
+            raise ValueError(f"{cand}: not a capture folder (no calib.json); pass --capture CAPTURE_DIR "
+                             f"with left.png, right.png, calib.json")
+        return cand
+    recorded = params.get("capture_dir")
+    if recorded:
+        cand = rdir / recorded          # an absolute recorded path stays absolute (older runs)
+        if (cand / "calib.json").is_file():
+            return cand
+        raise ValueError(f"{rdir}: params.json's capture_dir {recorded!r} does not lead from the reconstruct "
+                         f"folder to a capture folder (moved without its capture?); pass --capture CAPTURE_DIR")
+    raise ValueError(f"{rdir}: no face_texture.png to use and params.json names no capture_dir to bake one from; "
+                     "pass --capture CAPTURE_DIR")
+
+
+def _texture(rdir: Path, params: dict, template, verts, size_px, timings: dict, out: Path,
+             capture_dir: Path | None = None) -> tuple[np.ndarray, dict]:
     """(texture, comparison dict): face_texture.png if present, else a bake from the capture."""
     from workbench import io, texturing
 
     stats: dict = {}
     png = rdir / "face_texture.png"
-    if png.is_file():
-        stats["source"] = str(png)
+    if png.is_file() and capture_dir is None:
+        stats["source"] = _relative(png, out)
         return io.read_image_rgb(png), stats
-    cap_dir = params.get("capture_dir")
-    if not cap_dir:
-        raise ValueError(f"{rdir}: no face_texture.png and params.json has no 'capture_dir' to bake one from")
+    cap_dir = resolve_capture_dir(rdir, params, capture_dir)
     t0 = time.perf_counter()
-    capture = io.read_capture(Path(cap_dir))
+    capture = io.read_capture(cap_dir)
     cfg = texturing.TextureConfig(size_px=size_px)
     left = texturing.left_view(capture)
     bake_l = texturing.bake_texture(verts, template.faces, template.uvs, [left], cfg)
     timings["texture_bake_left"] = time.perf_counter() - t0
-    stats.update(source=f"baked from {capture.path / 'left.png'}", left_only=bake_l.stats)
+    stats.update(source=f"baked from {_relative(cap_dir, out)}/left.png", left_only=bake_l.stats)
     if capture.calib.R_right_from_left is not None:
         right = texturing.right_view(capture)
         t1 = time.perf_counter()
@@ -81,8 +112,8 @@ def _texture(rdir: Path, params: dict, template, verts, size_px: int, timings: d
             for view in (left, right):
                 stats[f"photometric_{label}_in_{view.name}"] = texturing.photometric_error(
                     verts, template.faces, template.uvs, bake.texture_rgb, view)
-        stats["note"] = ("photometric error of the textured fitted mesh rendered back (unshaded, numpy "
-                         "rasteriser) into each image, on the covered pixels eroded by 2 px; a view used "
+        stats["note"] = ("photometric error of the textured fitted mesh rendered back (unshaded, one ray per "
+                         "pixel centre) into each image, on the covered pixels eroded by 2 px; a view used "
                          "in the bake is not held out, so it favours the blend in the right image")
     else:
         stats["left_right"] = "skipped: general rig (right pose not in calib.json)"
@@ -131,15 +162,20 @@ def _validate(glb: Path) -> dict:
     if not shutil.which("node"):
         return {"ran": False, "reason": "node not found"}
     try:
-        p = subprocess.run([str(script), str(glb)], capture_output=True, text=True, timeout=300)
+        # run beside the file so that the summary names it, not this machine's path to it
+        p = subprocess.run([str(script), glb.name], capture_output=True, text=True, timeout=300, cwd=glb.parent)
     except (OSError, subprocess.TimeoutExpired) as exc:
         return {"ran": False, "reason": str(exc)}
     first = (p.stdout.strip().splitlines() or [""])[0]
     return {"ran": True, "exit_code": p.returncode, "summary": first, "errors_zero": p.returncode == 0}
 
 
-def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", texture_size: int = 1024,
-        validate: bool = True) -> dict:
+def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", texture_size: int | None = None,
+        validate: bool = True, capture_dir: Path | None = None) -> dict:
+    """Animate the reconstruction in ``rdir`` into ``out``; returns animate.json's content.
+
+    ``texture_size`` None bakes at the size the images support (texturing.auto_texture_size);
+    ``capture_dir`` overrides params.json's (and forces a bake from it)."""
     from workbench import affect, gltf, io, rendering
     from workbench.report import Report
 
@@ -149,7 +185,7 @@ def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", textu
     library = affect.load_library(template.variant)
     timings["load"] = time.perf_counter() - t0
 
-    texture, tex_stats = _texture(rdir, params, template, verts, texture_size, timings)
+    texture, tex_stats = _texture(rdir, params, template, verts, texture_size, timings, out, capture_dir)
 
     frames = {}
     for m in affect.TRANSFER_METHODS:
@@ -203,7 +239,7 @@ def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", textu
                 "rebuilds the frame from the shared AU fields (emotions.json) and the avatar",
     }
     result = {
-        "reconstruct_dir": str(rdir), "transfer": method, "template": template.variant, "steps": steps,
+        "reconstruct_dir": _relative(rdir, out), "transfer": method, "template": template.variant, "steps": steps,
         "emotions": list(chosen), "texture": tex_stats, "comparison": comparison, "bandwidth": bandwidth,
         "gltf_validation": validation, "timings_s": timings,
     }
@@ -246,7 +282,11 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=6, help="frames in the neutral-to-happy strip (default: %(default)s)")
     ap.add_argument("--transfer", default="percentage", choices=list(affect.TRANSFER_METHODS),
                     help="expression transfer method (default: %(default)s)")
-    ap.add_argument("--texture-size", type=int, default=1024, help="texels per side if baked here (default: %(default)s)")
+    ap.add_argument("--texture-size", type=int, default=None,
+                    help="texels per side if baked here (default: what the images support, e.g. 512 at 640x480)")
+    ap.add_argument("--capture", type=Path, default=None,
+                    help="capture folder to bake the texture from (default: params.json's capture_dir, "
+                         "relative to RECONSTRUCT_DIR)")
     ap.add_argument("--no-validate", action="store_true", help="skip the Khronos glTF validator")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -255,7 +295,8 @@ def main(argv=None) -> int:
     from workbench.types import StageError
 
     try:
-        res = run(args.reconstruct_dir, args.out, args.steps, args.transfer, args.texture_size, not args.no_validate)
+        res = run(args.reconstruct_dir, args.out, args.steps, args.transfer, args.texture_size, not args.no_validate,
+                  args.capture)
     except (ValueError, StageError) as exc:
         log.error("%s", exc)
         return 1

@@ -4,6 +4,7 @@
 
 Writes every pipeline's report under OUT and OUT/index.html linking them, with the headline
 numbers (the sample is synthetic, so its ground truth gives the true reconstruction error).
+The index names the capture relative to OUT, never by an absolute path of this machine.
 """
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import argparse
 import html
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -28,7 +30,7 @@ def _step(n: int, total: int, text: str) -> float:
     return time.perf_counter()
 
 
-def _index(out: Path, capture_dir: Path, sections: list[dict], timings: dict, render: dict) -> Path:
+def _index(out: Path, capture_dir: Path, sections: list[dict], timings: dict) -> Path:
     rows = []
     for s in sections:
         thumb = f'<a href="{html.escape(s["href"])}"><img src="{html.escape(s["thumb"])}" alt="{html.escape(s["title"])}"></a>' \
@@ -43,17 +45,24 @@ def _index(out: Path, capture_dir: Path, sections: list[dict], timings: dict, re
 section{{border-top:1px solid #ccc;padding:0.5em 0}} img{{max-width:100%;max-height:320px;border:1px solid #ddd}}
 table{{border-collapse:collapse}} td{{padding:2px 10px;border-bottom:1px solid #eee}}</style></head>
 <body><h1>Parametric face modelling and affect synthesis — demo</h1>
-<p>Input: the bundled synthetic capture <code>{html.escape(str(capture_dir))}</code> (a parallel stereo rig; the
+<p>Input: the bundled synthetic capture <code>{html.escape(_relative(capture_dir, out))}</code> (a parallel stereo rig; the
 face is the template deformed within its bounds and textured with a procedural skin, so its ground truth is
 exact). Each section links to its pipeline's full report.</p>
 {''.join(rows)}
 <h2>Time per step</h2><table>{t}</table>
-<p>Offscreen renders: {render["renders"]} ({render["render_s"]:.1f} s in all, slowest {render["slowest_s"]:.1f} s);
-renderer processes restarted after a stall: {render["restarts"]}.</p></body></html>
+<p>Figures are ray-cast on the CPU (Open3D's Embree scene, <code>workbench/rendering.py</code>): no display, GPU or
+renderer process.</p></body></html>
 """
     path = out / "index.html"
     io.write_text(path, page)
     return path
+
+
+def _relative(path: Path, start: Path) -> str:
+    """``path`` as the outputs name it: relative, never an absolute path of this machine."""
+    from workbench.report import display_path
+
+    return display_path(path, start)
 
 
 def run(capture_dir: Path, out: Path) -> Path:
@@ -62,24 +71,18 @@ def run(capture_dir: Path, out: Path) -> Path:
     import smooth_compare
     import stereo as stereo_pipeline
 
-    from workbench import rendering
     from workbench.scan_eval import read_gt_five_points, scan_to_mesh
 
     out.mkdir(parents=True, exist_ok=True)
-    timings, sections, total = {}, [], 5
-    t = _step(1, total, "starting the offscreen renderer (the first render compiles shaders, ~15 s)")
-    rendering.check_renderer()
-    timings["renderer warm-up"] = rendering.warm_up()
-    print(f"      renderer ready in {timings['renderer warm-up']:.1f} s", flush=True)
-
-    t = _step(2, total, "stereo front end (skin, corners, matching, depth)")
+    timings, sections, total = {}, [], 4
+    t = _step(1, total, "stereo front end (skin, corners, matching, depth)")
     stereo_pipeline.run(capture_dir, out / "stereo", matcher="relaxation")
     timings["stereo"] = time.perf_counter() - t
     st = json.loads((out / "stereo" / "stereo.json").read_text())
     sections.append({"title": "Stereo front end (figs 2, 3)", "href": "stereo/report.html", "thumb": "stereo/fig3_matches.png",
                      "facts": {"verified 3-D points": st["n_points"], "rig": st["rig"]}})
 
-    t = _step(3, total, "reconstruct: alignment, correspondence, parameter fit, texture")
+    t = _step(2, total, "reconstruct: alignment, correspondence, parameter fit, texture")
     params = reconstruct_pipeline.run(capture_dir, out / "reconstruct")
     timings["reconstruct"] = time.perf_counter() - t
     facts = {"fit mode": params["fit_mode"], "template vertices matched": params["correspondence"]["matched"],
@@ -94,7 +97,7 @@ def run(capture_dir: Path, out: Path) -> Path:
     sections.append({"title": "Reconstruction (figs 4, 5)", "href": "reconstruct/report.html",
                      "thumb": "reconstruct/fig5_backprojection.png", "facts": facts})
 
-    t = _step(4, total, "animate: six emotions, interpolation, glTF avatar")
+    t = _step(3, total, "animate: six emotions, interpolation, glTF avatar")
     res = animate.run(out / "reconstruct", out / "animate")
     timings["animate"] = time.perf_counter() - t
     sections.append({"title": "Affect synthesis (fig 9)", "href": "animate/report.html", "thumb": "animate/emotions_grid.png",
@@ -102,18 +105,15 @@ def run(capture_dir: Path, out: Path) -> Path:
                                "avatar.glb": f"{res['bandwidth']['avatar_with_morph_targets_bytes']} bytes",
                                "glTF validator": res["gltf_validation"].get("summary", res["gltf_validation"].get("reason", ""))}})
 
-    t = _step(5, total, "smooth_compare: Loop, LS3 Loop, Butterfly, Taubin")
+    t = _step(4, total, "smooth_compare: Loop, LS3 Loop, Butterfly, Taubin")
     q = smooth_compare.run(out / "reconstruct" / "face.ply", out / "smooth", ["loop", "ls3loop", "butterfly", "taubin"], 1,
                            gt_mesh if gt_mesh.is_file() else None)
     timings["smooth_compare"] = time.perf_counter() - t
     sfacts = {m: f"{e['after.n_vertices']} vertices" + (f", GT mean {e['gt_after_mean_mm']:.2f} mm" if "gt_after_mean_mm" in e else "")
               for m, e in q["methods"].items()}
-    sections.append({"title": "Smoothing (figs 7, 8)", "href": "smooth/report.html", "thumb": "smooth/renders.png",
+    sections.append({"title": "Smoothing (figs 7, 8)", "href": "smooth/report.html", "thumb": "smooth/shaded.png",
                      "facts": sfacts})
-    render = rendering.render_stats()
-    print(f"      {render['renders']} renders in {render['render_s']:.1f} s (slowest {render['slowest_s']:.1f} s), "
-          f"{render['restarts']} renderer restarts after a stall", flush=True)
-    return _index(out, capture_dir, sections, timings, render)
+    return _index(out, capture_dir, sections, timings)
 
 
 def main(argv=None) -> int:

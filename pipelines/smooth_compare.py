@@ -10,14 +10,27 @@ MESH is a PLY or OBJ triangle mesh (mm). Subdivision methods (loop, ls3loop, but
 connectivity meshes, the OBJ's ``vt`` otherwise); fairing methods (taubin, hclaplacian) run
 ``smoothing.fair`` with 10 K steps. With ``--gt`` the scan-to-mesh error of the GT vertices
 within 95 mm of the GT nose tip (gt/landmarks.json beside the GT mesh, else the GT vertex
-nearest the camera) is measured before and after. Writes quality.json, before/after renders,
-aspect-ratio and dihedral histograms, a wireframe of the densest mesh and report.html.
+nearest the camera) is measured before and after. Writes into OUT_DIR:
+
+- ``shaded.png``: every mesh flat-shaded and untextured (each triangle its own normal, so the
+  facets are the geometry itself), front and left 30 deg;
+- ``wireframe_closeup.png``: the same close-up (around the nose tip) of every mesh, flat-shaded
+  with its visible edges drawn;
+- ``curvature.png``: mean curvature per vertex (cotangent Laplacian) on one colour scale, with
+  its colour bar in 1/mm;
+- ``distance.png``: each method's distance to the input surface, colour bar in mm;
+- ``hist_aspect.png``, ``hist_dihedral.png``: before (the input) and after (each method)
+  histograms of triangle aspect ratio and dihedral angle, overlaid per method;
+- ``quality.json`` and ``report.html`` (tables with units in the headers).
+
+Inputs are named relative to OUT_DIR in the outputs, never by an absolute path.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -101,50 +114,88 @@ def _gt_points(gt_path: Path):
     if lm.is_file():
         try:
             nose = np.array(json.loads(lm.read_text())["five_points"]["nose_tip"]["xyz_left"], float)
-            source = f"{lm} five_points.nose_tip"
+            source = f"{lm.name} five_points.nose_tip (beside the GT mesh)"
         except (KeyError, TypeError, ValueError):
             pass
     sel = np.linalg.norm(gv - nose, axis=1) <= GT_RADIUS_MM
     return gv[sel], nose, source
 
 
-def _wireframe(v, f, frame: str, width=900, height=900) -> np.ndarray:
-    import cv2
+def _relative(path: Path, start: Path) -> str:
+    """``path`` as the outputs name it: relative, never an absolute path of this machine."""
+    from workbench.report import display_path
 
+    return display_path(path, start)
+
+
+def _template_axes(v: np.ndarray, frame: str) -> np.ndarray:
+    """Vertices in the template's axes (y up, z toward the viewer) for the standard views."""
+    return v * [1.0, -1.0, -1.0] if frame == "camera" else v
+
+
+def _closeup_camera(v_ref: np.ndarray, width: int, height: int, zoom: float = 3.2):
+    """A camera of the ``left30`` orientation, ``zoom`` times closer-framed, centred on the point
+    nearest the viewer (the nose tip of a face): the region where smoothing shows most."""
     from workbench import rendering
 
-    vt = v * [1, -1, -1] if frame == "camera" else v
-    cam = rendering.view_camera("front", 0.5 * (vt.min(0) + vt.max(0)), width, height)
-    p = cam.project(vt)
-    n = np.cross(vt[f[:, 1]] - vt[f[:, 0]], vt[f[:, 2]] - vt[f[:, 0]])
-    img = np.full((height, width, 3), 255, np.uint8)
-    vis = f[n[:, 2] > 0] if (n[:, 2] > 0).mean() > 0.3 else f[n[:, 2] < 0]
-    e = np.unique(np.sort(np.concatenate([vis[:, [0, 1]], vis[:, [1, 2]], vis[:, [2, 0]]]), 1), axis=0)
-    pts = np.round(p * 4).astype(np.int32)   # 2 bits of sub-pixel precision
-    for a, b in e:
-        cv2.line(img, tuple(pts[a]), tuple(pts[b]), (40, 60, 120), 1, cv2.LINE_AA, shift=2)
-    return img
+    centre = 0.5 * (v_ref.min(0) + v_ref.max(0))
+    cam = rendering.view_camera("left30", centre, width, height)
+    tip = v_ref[np.argmax(v_ref[:, 2])]
+    look = rendering.view_camera("left30", tip, width, height)
+    K = look.K.copy()
+    K[0, 0] *= zoom
+    K[1, 1] *= zoom
+    return {"K": K, "width": width, "height": height, "cam_from_mesh": look.cam_from_world}, cam
+
+
+def _colour_panels(meshes: dict, values: dict, vmin: float, vmax: float, cmap: str, frame_axes, w=360, h=400):
+    """Front renders of each mesh coloured per vertex by ``values[name]`` (NaN: grey)."""
+    from workbench import rendering
+    from workbench.report import colormap_rgb
+
+    imgs = []
+    for name, (mv, mf, _) in meshes.items():
+        if name not in values:
+            continue
+        val = values[name]
+        col = colormap_rgb(val, vmin, vmax, cmap)
+        col[~np.isfinite(val)] = 170
+        # unlit: the colour is the value alone, not value times shading; outlined for the shape
+        imgs.append(rendering.render_mesh(frame_axes(mv), mf, vertex_colors=col, view="front", width=w, height=h,
+                                          shading="unlit", silhouette=True))
+    return imgs
+
+
+def _hist_grid(before: np.ndarray, after: dict, bins, xlabel: str, title: str) -> np.ndarray:
+    """One overlaid before/after histogram per method, 2 per row."""
+    from workbench import rendering
+    from workbench.report import histogram_png
+
+    panels = [histogram_png({"input (before)": before, f"{m} (after)": a}, bins=bins, xlabel=xlabel,
+                            title=f"{title}: {m}", width=520, height=300, share=True) for m, a in after.items()]
+    return rendering.image_grid(panels, 2)
 
 
 def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | None) -> dict:
     from workbench import io, quality, rendering, smoothing
-    from workbench.report import Report, histogram_png
+    from workbench.closest import point_to_surface_mm
+    from workbench.report import Report, colorbar_png
     from workbench.template import TEMPLATE_VARIANTS, load_template
 
     t0 = time.perf_counter()
-    v, f, uvs, texture = _read_mesh(mesh_path)
+    v, f, uvs, _ = _read_mesh(mesh_path)   # the texture is not shown: geometry is
     for variant in TEMPLATE_VARIANTS:
         tpl = load_template(variant)
         if uvs is None and len(v) == tpl.n_vertices and np.array_equal(f, tpl.faces):
             uvs = np.asarray(tpl.uvs, float)
     frame = "camera" if np.median(v[:, 2]) > 200 else "template"   # a face 0.2 m+ in front of a camera
     gt = _gt_points(gt_path) if gt_path else None
-    results = {"mesh": str(mesh_path), "iterations": iterations, "frame": frame, "methods": {},
+    results = {"mesh": _relative(mesh_path, out), "iterations": iterations, "frame": frame, "methods": {},
                "uvs": "carried" if uvs is not None else "none (mesh has no UVs)"}
     if gt is not None:
-        results["gt"] = {"mesh": str(gt_path), "radius_mm": GT_RADIUS_MM, "points": len(gt[0]),
+        results["gt"] = {"mesh": _relative(gt_path, out), "radius_mm": GT_RADIUS_MM, "points": len(gt[0]),
                          "nose_tip_source": gt[2]}
-        d0 = quality.scan_to_mesh_mm(gt[0], v, f)
+        d0 = point_to_surface_mm(gt[0], v, f)
         results["gt"]["before"] = {"mean_mm": float(d0.mean()), "median_mm": float(np.median(d0)),
                                    "p95_mm": float(np.percentile(d0, 95))}
     timings = {"read": time.perf_counter() - t0}
@@ -161,7 +212,7 @@ def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | No
         mv, mf, _ = meshes[m]
         entry = quality.compare((v, f), (mv, mf))
         if gt is not None:
-            d = quality.scan_to_mesh_mm(gt[0], mv, mf)
+            d = point_to_surface_mm(gt[0], mv, mf)
             entry["gt_after_mean_mm"] = float(d.mean())
             entry["gt_after_median_mm"] = float(np.median(d))
             entry["gt_after_p95_mm"] = float(np.percentile(d, 95))
@@ -170,44 +221,109 @@ def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | No
 
     t1 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    imgs, labels = [], []
-    for name, (mv, mf, muv) in meshes.items():
-        kw = dict(uvs=muv, texture=texture) if (muv is not None and texture is not None) else {}
-        imgs.append(rendering.render_mesh(mv, mf, view="front", frame=frame, width=480, height=480, **kw))
-        labels.append(f"{name}: {len(mv)} v / {len(mf)} f")
-    io.write_image_rgb(out / "renders.png", rendering.image_grid(imgs, min(len(imgs), 3), labels))
-    asp = {n: np.minimum(quality.aspect_ratios(mv, mf), 5.0) for n, (mv, mf, _) in meshes.items()}
-    dih = {n: quality.dihedral_angles_deg(mv, mf) for n, (mv, mf, _) in meshes.items()}
-    io.write_image_rgb(out / "hist_aspect.png", histogram_png(asp, bins=40, xlabel="aspect ratio R / 2r (clipped at 5)",
-                                                             title="triangle aspect ratio"))
-    io.write_image_rgb(out / "hist_dihedral.png", histogram_png(dih, bins=40, xlabel="dihedral angle (deg)",
-                                                               title="dihedral angle between neighbouring faces"))
-    dense = max(meshes, key=lambda n: len(meshes[n][1]))
-    io.write_image_rgb(out / "wireframe.png", _wireframe(meshes[dense][0], meshes[dense][1], frame))
+    axes = lambda mv: _template_axes(mv, frame)   # noqa: E731 - standard views want template axes
+    labels = [f"{name}: {len(mv)} vertices, {len(mf)} faces" for name, (mv, mf, _) in meshes.items()]
+    # 1. geometry itself: flat-shaded, untextured, front and left 30 deg
+    panels = []
+    for name, (mv, mf, _) in meshes.items():
+        for view in ("front", "left30"):
+            panels.append(rendering.render_mesh(axes(mv), mf, view=view, shading="flat", width=360, height=400))
+    io.write_image_rgb(out / "shaded.png", rendering.image_grid(
+        panels, 4, [f"{lab.split(':')[0]} ({view})" for lab in labels for view in ("front", "left 30°")]))
+    # 2. the same close-up of every mesh, wireframe over flat shading
+    cam, _ = _closeup_camera(axes(v), 420, 420, zoom=2.6)
+    close = [rendering.render_mesh(axes(mv), mf, view="camera", frame="camera", camera=cam, shading="flat",
+                                   wireframe=True, line_width_px=1.0)
+             for mv, mf, _ in meshes.values()]
+    io.write_image_rgb(out / "wireframe_closeup.png", rendering.image_grid(close, min(3, len(close)), labels))
+    # 3. curvature on one scale; 4. distance to the input
+    curv = {n: quality.mean_curvature(mv, mf) for n, (mv, mf, _) in meshes.items()}
+    allc = np.concatenate([c[np.isfinite(c)] for c in curv.values()])
+    c_max = float(np.percentile(allc, 95)) if allc.size else 1.0
+    cpanels = _colour_panels(meshes, curv, 0.0, max(c_max, 1e-6), "magma", axes)
+    io.write_image_rgb(out / "curvature.png", np.vstack([
+        rendering.image_grid(cpanels, min(len(cpanels), 5), [n for n in meshes]),
+        colorbar_png(0.0, max(c_max, 1e-6), "mean curvature H (1/mm), clipped at the 95th percentile", "magma",
+                     width=min(len(cpanels), 5) * 366 + 6)]))
+    dist = {n: point_to_surface_mm(mv, v, f) for n, (mv, mf, _) in meshes.items() if n != "input"}
+    if dist:
+        d_max = max(float(np.percentile(np.concatenate(list(dist.values())), 99)), 1e-3)
+        dpanels = _colour_panels(meshes, dist, 0.0, d_max, "viridis", axes)
+        io.write_image_rgb(out / "distance.png", np.vstack([
+            rendering.image_grid(dpanels, min(len(dpanels), 4), list(dist)),
+            colorbar_png(0.0, d_max, "distance of each vertex to the input surface (mm), clipped at the 99th percentile",
+                         "viridis", width=min(len(dpanels), 4) * 366 + 6)]))
+    # 5. before/after histograms, overlaid per method
+    after = {m: meshes[m] for m in meshes if m != "input"}
+    if after:
+        asp_b = np.minimum(quality.aspect_ratios(v, f), 5.0)
+        io.write_image_rgb(out / "hist_aspect.png", _hist_grid(
+            asp_b, {m: np.minimum(quality.aspect_ratios(mv, mf), 5.0) for m, (mv, mf, _) in after.items()},
+            np.linspace(1.0, 5.0, 41), "aspect ratio R / 2r (1 = equilateral; clipped at 5)", "triangle aspect ratio"))
+        dih_b = quality.dihedral_angles_deg(v, f)
+        top = float(max(10.0, np.ceil(np.percentile(dih_b, 99) / 5) * 5))   # a few folds would squash the rest
+        io.write_image_rgb(out / "hist_dihedral.png", _hist_grid(
+            np.minimum(dih_b, top), {m: np.minimum(quality.dihedral_angles_deg(mv, mf), top) for m, (mv, mf, _) in after.items()},
+            np.linspace(0.0, top, 41), f"dihedral angle between neighbouring faces (deg, clipped at {top:.0f})",
+            "dihedral angle"))
     timings["figures"] = time.perf_counter() - t1
     results["timings_s"] = timings
     results["quality_input"] = quality.mesh_quality(v, f)
     io.write_json(out / "quality.json", results)
 
     rep = Report(f"Smoothing comparison: {mesh_path.name}")
-    rep.add_text("Input", f"{mesh_path}: {len(v)} vertices, {len(f)} faces, frame guessed '{frame}', UVs "
-                 f"{results['uvs']}; iterations {iterations} (fairing: {10 * iterations} steps).")
-    keys = ["after.n_vertices", "after.n_faces", "after.aspect_median", "after.aspect_p95", "after.dihedral_mean_deg",
-            "after.dihedral_p95_deg", "after.mean_curvature_edge_diff_mean", "hausdorff", "mean_after_to_before"]
-    rows = [{"method": "input", **{k: results["quality_input"].get(k.split(".", 1)[-1]) for k in keys if k.startswith("after.")}}]
-    for m, e in results["methods"].items():
-        rows.append({"method": m, **{k: e[k] for k in keys},
-                     **({"gt_mean_mm": e["gt_after_mean_mm"]} if gt is not None else {})})
-    rep.add_table("Quality (mm, degrees)", rows)
+    rep.add_text("Input", f"{results['mesh']}: {len(v)} vertices, {len(f)} faces, frame guessed '{frame}', UVs "
+                 f"{results['uvs']}; iterations {iterations} (fairing: {10 * iterations} steps). Lengths in mm, "
+                 "angles in degrees, curvature in 1/mm.")
+    rep.add_table("Mesh size and triangle shape", _shape_rows(results))
+    rep.add_table("Smoothness and distance", _smoothness_rows(results, gt is not None))
     if gt is not None:
-        rep.add_table("Scan-to-mesh error of GT vertices near the nose tip, before", results["gt"]["before"])
-    rep.add_figure("Before / after", "renders.png")
-    rep.add_figure("Aspect ratio", "hist_aspect.png")
-    rep.add_figure("Dihedral angles", "hist_dihedral.png")
-    rep.add_figure(f"Wireframe of the densest mesh ({dense})", "wireframe.png")
+        b = results["gt"]["before"]
+        rep.add_table("Scan-to-mesh error of the GT vertices near the nose tip, input mesh",
+                      {"mean (mm)": b["mean_mm"], "median (mm)": b["median_mm"], "95th percentile (mm)": b["p95_mm"],
+                       "GT vertices": results["gt"]["points"]})
+    rep.add_figure("Shaded geometry (flat shading, no texture)", "shaded.png",
+                   "Each triangle shaded with its own normal: facets are the mesh itself, not the texture.")
+    rep.add_figure("Wireframe close-up of the same region", "wireframe_closeup.png",
+                   "One camera for every mesh, around the point nearest the viewer (the nose tip); visible edges.")
+    rep.add_figure("Mean curvature", "curvature.png",
+                   "Unsigned discrete mean curvature per vertex on one colour scale; grey: boundary vertices.")
+    if dist:
+        rep.add_figure("Distance to the input surface", "distance.png",
+                       "Distance of each vertex of a smoothed mesh to the input surface, one colour scale.")
+    if after:
+        rep.add_figure("Triangle aspect ratio, before and after", "hist_aspect.png")
+        rep.add_figure("Dihedral angle, before and after", "hist_dihedral.png")
     rep.add_timings(timings)
     rep.write(out)
     return results
+
+
+def _shape_rows(results: dict) -> list:
+    q0 = results["quality_input"]
+    rows = [{"mesh": "input", "vertices": q0["n_vertices"], "faces": q0["n_faces"],
+             "aspect ratio, median": q0["aspect_median"], "aspect ratio, 95th pct": q0["aspect_p95"],
+             "boundary edges": q0["n_boundary_edges"]}]
+    for m, e in results["methods"].items():
+        rows.append({"mesh": m, "vertices": e["after.n_vertices"], "faces": e["after.n_faces"],
+                     "aspect ratio, median": e["after.aspect_median"], "aspect ratio, 95th pct": e["after.aspect_p95"],
+                     "boundary edges": e["after.n_boundary_edges"]})
+    return rows
+
+
+def _smoothness_rows(results: dict, with_gt: bool) -> list:
+    q0 = results["quality_input"]
+    rows = [{"mesh": "input", "dihedral mean (deg)": q0["dihedral_mean_deg"], "dihedral 95th pct (deg)": q0["dihedral_p95_deg"],
+             "curvature jump per edge (1/mm)": q0["mean_curvature_edge_diff_mean"]}]
+    for m, e in results["methods"].items():
+        r = {"mesh": m, "dihedral mean (deg)": e["after.dihedral_mean_deg"],
+             "dihedral 95th pct (deg)": e["after.dihedral_p95_deg"],
+             "curvature jump per edge (1/mm)": e["after.mean_curvature_edge_diff_mean"],
+             "mean distance to input (mm)": e["mean_after_to_before"], "Hausdorff to input (mm)": e["hausdorff"]}
+        if with_gt:
+            r["GT scan-to-mesh mean (mm)"] = e["gt_after_mean_mm"]
+        rows.append(r)
+    return rows
 
 
 def main(argv=None) -> int:

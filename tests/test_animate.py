@@ -24,13 +24,6 @@ def _load(name):
     return mod
 
 
-def _renderer_or_skip():
-    from workbench import rendering
-
-    if not rendering.renderer_available():
-        pytest.skip("offscreen renderer cannot start here (see PITFALLS.md: Open3D headless rendering)")
-
-
 @pytest.fixture
 def recon_dir(tmp_path, template):
     """A fake reconstruct output: deformed template in the camera, a texture, params.json."""
@@ -47,9 +40,7 @@ def recon_dir(tmp_path, template):
     return d
 
 
-@pytest.mark.render
 def test_animate_end_to_end(recon_dir, tmp_path, template):
-    _renderer_or_skip()
     animate = _load("animate")
     out = tmp_path / "anim"
     res = animate.run(recon_dir, out, steps=3, method="deformation", validate=shutil.which("node") is not None)
@@ -125,14 +116,46 @@ def test_smooth_compare_bad_input(tmp_path, template):
         sc.run(tmp_path / "missing.obj", tmp_path / "o", ["loop"], 1, None)
 
 
-@pytest.mark.render
 def test_smooth_compare_smoke(tmp_path, template):
-    _renderer_or_skip()
     sc = _load("smooth_compare")
     mesh = tmp_path / "face.ply"
     io.write_ply_mesh(mesh, template.vertices_mm, template.faces)
     res = sc.run(mesh, tmp_path / "o", ["butterfly", "taubin"], 1, None)
     q = json.loads((tmp_path / "o" / "quality.json").read_text())
     assert q["methods"]["butterfly"]["after.n_vertices"] == 1833 and res["uvs"] == "carried"
-    for png in ("renders.png", "hist_aspect.png", "hist_dihedral.png", "wireframe.png"):
+    for png in ("shaded.png", "wireframe_closeup.png", "curvature.png", "distance.png", "hist_aspect.png",
+                "hist_dihedral.png"):
         assert (tmp_path / "o" / png).is_file()
+    page = (tmp_path / "o" / "report.html").read_text()
+    assert "after." not in page and "468.0" not in page and "1833.0" not in page   # labels, integer counts
+    assert "<th>Hausdorff to input (mm)</th>" in page and "<th>dihedral mean (deg)</th>" in page
+    for text in (page, (tmp_path / "o" / "quality.json").read_text()):
+        assert str(tmp_path) not in text                                      # no machine paths
+
+
+def test_animate_bakes_from_a_capture_relative_to_the_moved_run(tmp_path, template, repo_root):
+    # a run folder and its capture, params.json naming the capture relative to the run; the
+    # pair is moved, and animate still finds the capture (and writes no absolute path)
+    sample = repo_root / "samples" / "sample_capture" / "capture"
+    base = tmp_path / "before_move"
+    shutil.copytree(sample, base / "capture")
+    rec = base / "rec"
+    sim = Similarity(np.diag([1.0, -1, -1]), np.array([0.0, 0.0, 600.0]), 1.0)
+    io.write_ply_mesh(rec / "face.ply", sim.apply(template.vertices_mm), template.faces)
+    io.write_json(rec / "params.json", {"template": "full", "capture_dir": "../capture",
+                                        "camera_from_template": sim.to_json()})
+    moved = tmp_path / "after_move"
+    shutil.move(str(base), str(moved))
+    animate = _load("animate")
+    out = moved / "anim"
+    res = animate.run(moved / "rec", out, steps=2, validate=False)
+    assert res["texture"]["source"] == "baked from ../capture/left.png"
+    assert res["reconstruct_dir"] == "../rec"
+    for name in ("animate.json", "report.html"):
+        assert str(tmp_path) not in (out / name).read_text()
+    # the capture gone: the error says what to pass
+    shutil.rmtree(moved / "capture")
+    with pytest.raises(ValueError, match="pass --capture CAPTURE_DIR"):
+        animate.run(moved / "rec", out, steps=2, validate=False)
+    assert animate.main([str(moved / "rec"), "--out", str(out), "--no-validate",
+                         "--capture", str(tmp_path / "nowhere")]) == 1

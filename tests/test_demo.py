@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import html.parser
+import json
 import re
 import shutil
 import subprocess
@@ -41,16 +42,14 @@ def _open_in_chromium(page: Path, shot: Path, tmp: Path) -> str:
 def demo(repo_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     r = subprocess.run([sys.executable, str(repo_root / "pipelines" / "demo.py"), "--out", str(out)],
-                       capture_output=True, text=True, timeout=1700)
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert "[5/5]" in r.stdout and "demo done" in r.stdout    # progress was shown
+    assert "[4/4]" in r.stdout and "demo done" in r.stdout    # progress was shown
     return out
 
 
 @pytest.mark.slow
-@pytest.mark.render
-@pytest.mark.timeout(1800)  # the demo renders ~40 figures; renderer stalls can stretch it to minutes
-def test_demo_reports_exist_and_link_only_existing_files(demo):
+def test_demo_reports_exist_and_link_only_existing_files(demo, repo_root):
     index = demo / "index.html"
     p = _Links()
     p.feed(index.read_text())
@@ -65,11 +64,29 @@ def test_demo_reports_exist_and_link_only_existing_files(demo):
             assert (page.parent / src).is_file(), f"{page}: image {src} is missing"
         assert "cdn" not in page.read_text().lower() and "https://" not in page.read_text()
     assert (demo / "animate" / "avatar.glb").stat().st_size > 10_000
+    # no path of this machine in any page, and no absolute path in any JSON the demo wrote
+    for page in demo.rglob("*.html"):
+        text = page.read_text()
+        for machine in (str(demo), str(repo_root), str(repo_root.resolve())):
+            assert machine not in text, f"{page.relative_to(demo)} holds {machine}"
+
+    def strings(x):
+        if isinstance(x, dict):
+            for k, v in x.items():
+                yield k
+                yield from strings(v)
+        elif isinstance(x, list):
+            for v in x:
+                yield from strings(v)
+        elif isinstance(x, str):
+            yield x
+
+    for doc in demo.rglob("*.json"):
+        absolute = [t for t in strings(json.loads(doc.read_text())) if re.search(r"(?:^|[\s(=:'\"])/[A-Za-z]", t)]
+        assert not absolute, f"{doc.relative_to(demo)}: {absolute[:3]}"
 
 
 @pytest.mark.slow
-@pytest.mark.render
-@pytest.mark.timeout(1800)
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian package 'chromium' is not installed")
 def test_demo_pages_render_in_chromium_without_errors(demo, tmp_path):
     import cv2

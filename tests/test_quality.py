@@ -61,7 +61,7 @@ def test_tetrahedron_aspect_exactly_one_and_normal_angle():
                                np.full(6, TETRA_NORMAL_ANGLE), atol=1e-9)
     assert TETRA_NORMAL_ANGLE == pytest.approx(109.4712, abs=1e-4)
     assert q["dihedral_max_deg"] == pytest.approx(109.4712, abs=1e-4)
-    assert all(isinstance(x, float) for x in q.values())
+    assert all(isinstance(x, int) if k.startswith("n_") else isinstance(x, float) for k, x in q.items())
 
 
 def test_cube_right_isosceles_aspect_and_dihedrals():
@@ -129,7 +129,8 @@ def test_compare_reports_both_and_distance():
     assert out["hausdorff"] == pytest.approx(1.5, abs=1e-5)
     assert out["before.n_vertices"] == out["after.n_vertices"] == 25
     assert out["delta.n_faces"] == 0
-    assert all(isinstance(x, float) for x in out.values())
+    assert all(isinstance(x, int) if k.split(".")[-1].startswith("n_") else isinstance(x, float)
+               for k, x in out.items())
 
 
 @pytest.mark.parametrize("faces, match", [

@@ -5,6 +5,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -215,3 +216,59 @@ def test_viewer_javascript_runs_without_errors(tmp_path):
     assert out["first"] == len(f)  # every face painted once on load
     assert out["sliders"] == 2
     assert out["fills"] == len(f) * (1 + 1 + 1 + 2)  # drag, wheel, two sliders redraw
+
+
+def test_histogram_share_of_series_of_different_sizes():
+    img_counts = histogram_png({"a": np.arange(10.0), "b": np.arange(1000.0) / 100}, bins=10)
+    img_share = histogram_png({"a": np.arange(10.0), "b": np.arange(1000.0) / 100}, bins=10, share=True)
+    assert img_counts.shape == img_share.shape and not np.array_equal(img_counts, img_share)
+
+
+def test_colormap_and_colorbar():
+    c = report.colormap_rgb([0.0, 0.5, 1.0, 2.0, np.nan], 0.0, 1.0, "viridis")
+    assert c.shape == (5, 3) and c.dtype == np.uint8
+    np.testing.assert_array_equal(c[2], c[3])        # clipped at vmax
+    np.testing.assert_array_equal(c[4], c[0])        # NaN takes the lowest colour
+    assert c[0].tolist() != c[2].tolist()
+    bar = report.colorbar_png(0.0, 2.5, "distance (mm)", "viridis", width=400)
+    assert bar.shape == (72, 400, 3)
+    assert (bar[:, :, 0] < 80).sum() > 100           # tick labels and the label drawn
+    with pytest.raises(ValueError, match="vmax > vmin"):
+        report.colormap_rgb([1.0], 1.0, 1.0)
+    with pytest.raises(ValueError, match="name must be one of"):
+        report.colormap_rgb([1.0], 0.0, 1.0, "rainbow")
+
+
+def test_display_path_never_absolute(tmp_path, monkeypatch):
+    run = tmp_path / "runs" / "a"
+    assert report.display_path(tmp_path / "captures" / "s1", run) == "../../captures/s1"
+    monkeypatch.chdir(tmp_path)
+    # sharing only the filesystem root: relative to the working directory, else the last two names
+    assert report.display_path(tmp_path / "captures" / "s1", "/") == "captures/s1"
+    monkeypatch.chdir("/")
+    assert report.display_path(tmp_path / "captures" / "s1", "/") == "captures/s1"
+
+
+def test_tables_scroll_instead_of_overflowing():
+    r = Report("x")
+    r.add_table("t", [{"a": 1}])
+    assert '<div class="tablewrap"><table>' in r.to_html() and ".tablewrap{" in r.to_html()
+
+
+@pytest.mark.slow
+def test_reconstruct_report_pngs_are_byte_identical_run_after_run(repo_root, tmp_path):
+    # the same capture twice, each run in its own process: every figure the same bytes
+    import hashlib
+    import os
+
+    script = ("import sys; from pathlib import Path; sys.path.insert(0, 'pipelines'); import reconstruct; "
+              "reconstruct.run(Path(sys.argv[1]), Path(sys.argv[2]))")
+    capture = repo_root / "samples" / "sample_capture" / "capture"
+    digests = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        r = subprocess.run([sys.executable, "-c", script, str(capture), str(out)], cwd=repo_root, timeout=600,
+                           capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(repo_root)))
+        assert r.returncode == 0, r.stderr[-2000:]
+        digests.append({p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.glob("*.png"))})
+    assert len(digests[0]) >= 6 and digests[0] == digests[1]

@@ -55,7 +55,7 @@ class SurfaceDistance:
 
 
 def mesh_quality(vertices, faces) -> dict:
-    """Summarise the quality of a triangle mesh as a dict of plain floats.
+    """Summarise the quality of a triangle mesh as a dict of plain numbers (counts as int).
 
     Parameters
     ----------
@@ -97,10 +97,10 @@ def mesh_quality(vertices, faces) -> dict:
     both = interior[edges[:, 0]] & interior[edges[:, 1]]
     edge_diff = np.abs(curvature[edges[both, 0]] - curvature[edges[both, 1]])
     return {
-        "n_vertices": float(len(vertices)),
-        "n_faces": float(len(faces)),
-        "n_edges": float(len(edges)),
-        "n_boundary_edges": float(np.count_nonzero(counts == 1)),
+        "n_vertices": int(len(vertices)),
+        "n_faces": int(len(faces)),
+        "n_edges": int(len(edges)),
+        "n_boundary_edges": int(np.count_nonzero(counts == 1)),
         "aspect_mean": _stat(np.mean, aspect),
         "aspect_median": _stat(np.median, aspect),
         "aspect_p95": _stat(lambda a: np.percentile(a, 95), aspect),
@@ -108,7 +108,7 @@ def mesh_quality(vertices, faces) -> dict:
         "dihedral_mean_deg": _stat(np.mean, dihedral),
         "dihedral_p95_deg": _stat(lambda a: np.percentile(a, 95), dihedral),
         "dihedral_max_deg": _stat(np.max, dihedral),
-        "n_interior_vertices": float(np.count_nonzero(interior)),
+        "n_interior_vertices": int(np.count_nonzero(interior)),
         "mean_curvature_mean": _stat(np.mean, curvature[interior]),
         "mean_curvature_std": _stat(np.std, curvature[interior]),
         "mean_curvature_edge_diff_mean": _stat(np.mean, edge_diff),
@@ -126,7 +126,7 @@ def compare(before, after) -> dict:
 
     Returns
     -------
-    dict of float
+    dict of float (int for the counts)
         ``before.<key>`` and ``after.<key>`` for every key of :func:`mesh_quality`,
         ``delta.<key>`` = after - before, and ``hausdorff``, ``mean_before_to_after``,
         ``mean_after_to_before``, ``max_before_to_after``, ``max_after_to_before`` (input

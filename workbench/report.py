@@ -40,7 +40,8 @@ body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:2em
 padding:0 1em;color:#222;line-height:1.45}
 h1{border-bottom:2px solid #444;padding-bottom:.2em}
 h2{margin-top:1.6em;border-bottom:1px solid #ccc}
-table{border-collapse:collapse;margin:.5em 0}
+table{border-collapse:collapse;margin:.5em 0;max-width:100%;font-size:.92em}
+.tablewrap{max-width:100%;overflow-x:auto}
 th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left}
 td.num{text-align:right;font-variant-numeric:tabular-nums}
 th{background:#f2f2f2}
@@ -79,6 +80,34 @@ def format_value(value) -> str:
         decimals = max(0, 3 - math.floor(math.log10(a)))
         return f"{x:.{decimals}f}"
     return str(value)
+
+
+def display_path(path, start) -> str:
+    """How a report names an input file or folder without an absolute path of this machine.
+
+    ``path`` relative to ``start`` (the output folder) when the two share a folder below the
+    filesystem root; else relative to the working directory when ``path`` lies inside it; else
+    its last two names. Forward slashes.
+
+    Examples
+    --------
+    >>> display_path("/data/run/capture", "/data/run/out")
+    '../capture'
+    >>> display_path("/elsewhere/subject_01/capture", "/tmp/out")
+    'subject_01/capture'
+    """
+    p = Path(os.path.abspath(path))
+    s = Path(os.path.abspath(start))
+    try:
+        common = Path(os.path.commonpath([p, s]))
+    except ValueError:          # different drives
+        common = Path(p.anchor)
+    if common != Path(common.anchor):
+        return Path(os.path.relpath(p, s)).as_posix()
+    cwd = Path(os.getcwd())
+    if cwd != Path(cwd.anchor) and (p == cwd or cwd in p.parents):
+        return p.relative_to(cwd).as_posix()
+    return "/".join(p.parts[-2:])
 
 
 def _relative_src(path) -> str:
@@ -156,7 +185,8 @@ class Report:
                 cells.append(f"<td{cls}>{html.escape(format_value(v))}</td>")
             body.append("<tr>" + "".join(cells) + "</tr>")
         self._sections.append(
-            self._h(heading) + f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+            self._h(heading) + f"<div class=\"tablewrap\"><table><thead><tr>{head}</tr></thead>"
+            f"<tbody>{''.join(body)}</tbody></table></div>"
         )
 
     def add_figure(self, heading: str, png_relative_path, caption: str = "") -> None:
@@ -266,11 +296,13 @@ def histogram_png(
     title: str = "",
     width: int = 640,
     height: int = 360,
+    share: bool = False,
 ) -> np.ndarray:
     """Draw overlaid histograms with axes, ticks and a legend, using numpy and OpenCV only.
 
     All series share the same bin edges; each is drawn as a translucent filled histogram with
-    a solid outline, so overlaps stay readable. Non-finite values are dropped.
+    a solid outline, so overlaps stay readable. Non-finite values are dropped; values outside
+    explicit ``bins`` edges are not counted.
 
     Parameters
     ----------
@@ -279,6 +311,9 @@ def histogram_png(
     bins : int or (b + 1,) array of increasing edges
     xlabel, title : str
     width, height : int, pixels (>= 240 x 160)
+    share : bool
+        Plot each bin's share of its series in percent instead of counts (series of different
+        sizes, e.g. a mesh before and after subdivision, then compare).
 
     Returns
     -------
@@ -317,7 +352,11 @@ def histogram_png(
         if len(edges) < 2 or np.any(np.diff(edges) <= 0):
             raise ValueError(f"bins as edges must be >= 2 strictly increasing values; got {len(edges)} edges")
     counts = {k: np.histogram(a, bins=edges)[0] for k, a in series.items()}  # each (b,)
-    cmax = max(1, max(int(c.max()) for c in counts.values()))
+    if share:
+        counts = {k: 100.0 * c / max(len(series[k]), 1) for k, c in counts.items()}
+        cmax = max(1e-9, max(float(c.max()) for c in counts.values()))
+    else:
+        cmax = max(1, max(int(c.max()) for c in counts.values()))
 
     font = cv2.FONT_HERSHEY_SIMPLEX
     fs = 0.42
@@ -377,7 +416,8 @@ def histogram_png(
     if xlabel:
         (tw, th), _ = cv2.getTextSize(xlabel, font, fs + 0.05, 1)
         cv2.putText(img, xlabel, ((x0 + x1 - tw) // 2, height - 8), font, fs + 0.05, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "count", (4, y0 - 6 if title else y0 + 12), font, fs, (80, 80, 80), 1, cv2.LINE_AA)
+    cv2.putText(img, "share %" if share else "count", (4, y0 - 6 if title else y0 + 12), font, fs, (80, 80, 80), 1,
+                cv2.LINE_AA)
 
     # legend, top right inside the plot
     entries = [f"{k} (n={len(series[k])})" for k in counts]
@@ -391,6 +431,87 @@ def histogram_png(
         yy = ly + 8 + 18 * i
         cv2.rectangle(img, (lx + 8, yy), (lx + 22, yy + 11), col, -1)
         cv2.putText(img, s, (lx + 28, yy + 10), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+# --------------------------------------------------------------------------- colour maps
+
+
+COLORMAPS = ("viridis", "magma", "turbo", "jet")
+
+
+def _colormap_lut(name: str) -> np.ndarray:
+    """(256, 3) uint8 RGB table of an OpenCV colour map."""
+    import cv2
+
+    _checks.check_choice(name, "name", COLORMAPS)
+    code = {"viridis": cv2.COLORMAP_VIRIDIS, "magma": cv2.COLORMAP_MAGMA, "turbo": cv2.COLORMAP_TURBO,
+            "jet": cv2.COLORMAP_JET}[name]
+    return cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], code)[:, 0, ::-1].copy()
+
+
+def colormap_rgb(values, vmin: float, vmax: float, name: str = "viridis") -> np.ndarray:
+    """Map values to colours, clipped to [vmin, vmax] (non-finite values get the lowest colour).
+
+    Parameters
+    ----------
+    values : (n,) float
+    vmin, vmax : float, vmax > vmin
+    name : {"viridis", "magma", "turbo", "jet"}
+
+    Returns
+    -------
+    (n, 3) uint8 RGB
+
+    Examples
+    --------
+    >>> colormap_rgb([0.0, 0.5, 1.0], 0.0, 1.0).shape
+    (3, 3)
+    """
+    if not (math.isfinite(vmin) and math.isfinite(vmax) and vmax > vmin):
+        raise ValueError(f"vmin, vmax must be finite with vmax > vmin; got {vmin}, {vmax}")
+    x = np.nan_to_num(np.asarray(values, np.float64).ravel(), nan=vmin, posinf=vmax, neginf=vmin)
+    t = np.clip((x - vmin) / (vmax - vmin), 0.0, 1.0)
+    return _colormap_lut(name)[np.rint(t * 255).astype(np.int64)]
+
+
+def colorbar_png(vmin: float, vmax: float, label: str, name: str = "viridis", width: int = 640,
+                 height: int = 72) -> np.ndarray:
+    """A horizontal colour bar with ticks and a label (e.g. "distance to the input (mm)").
+
+    Returns
+    -------
+    (height, width, 3) uint8 RGB
+
+    Examples
+    --------
+    >>> colorbar_png(0.0, 2.5, "mm").shape
+    (72, 640, 3)
+    """
+    import cv2
+
+    if int(width) != width or int(height) != height or width < 160 or height < 48:
+        raise ValueError(f"width, height must be integers >= 160, 48; got {width}, {height}")
+    width, height = int(width), int(height)
+    colors = colormap_rgb(np.linspace(vmin, vmax, 256), vmin, vmax, name)   # checks vmin < vmax
+    img = np.full((height, width, 3), 255, np.uint8)
+    x0, x1, y0, y1 = 20, width - 20, 6, 24
+    cols = np.linspace(0, 255, x1 - x0).round().astype(np.int64)
+    img[y0:y1, x0:x1] = colors[cols][None, :, :]
+    cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), (0, 0, 0), 1)
+    font, fs = cv2.FONT_HERSHEY_SIMPLEX, 0.42
+    ticks = _nice_ticks(vmin, vmax, 6)
+    step = float(ticks[1] - ticks[0]) if len(ticks) > 1 else vmax - vmin
+    for t in ticks:
+        if t < vmin - 1e-9 or t > vmax + 1e-9:
+            continue
+        x = int(round(x0 + (t - vmin) / (vmax - vmin) * (x1 - 1 - x0)))
+        cv2.line(img, (x, y1), (x, y1 + 4), (0, 0, 0), 1)
+        s = _tick_label(float(t), step)
+        (tw, th), _ = cv2.getTextSize(s, font, fs, 1)
+        cv2.putText(img, s, (min(max(x - tw // 2, 0), width - tw), y1 + 8 + th), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
+    (tw, th), _ = cv2.getTextSize(label, font, fs + 0.05, 1)
+    cv2.putText(img, label, ((width - tw) // 2, height - 6), font, fs + 0.05, (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
 

@@ -1,7 +1,9 @@
 """The figures and HTML pages of the stereo and reconstruct pipelines (paper figs 2-5).
 
-Figures are drawn from a run's results (OpenCV for image overlays, the offscreen renderer for
-meshes) and written next to ``report.html`` in the run's folder through :mod:`workbench.io`.
+Figures are drawn from a run's results (OpenCV for image overlays, the ray-casting renderer
+:mod:`workbench.rendering` for meshes) and written next to ``report.html`` in the run's folder
+through :mod:`workbench.io`. Pages name the capture relative to the run folder (or by its last
+two folder names), never by an absolute path of the machine that made them.
 """
 from __future__ import annotations
 
@@ -53,18 +55,36 @@ def match_figure(capture, sparse) -> np.ndarray:
 
 def _heat(values: np.ndarray, vmax: float) -> np.ndarray:
     """(n,) -> (n, 3) uint8 blue (0) .. red (vmax) colours."""
-    import cv2
+    from .report import colormap_rgb
 
-    t = np.clip(np.asarray(values, float) / max(vmax, 1e-9), 0, 1)
-    lut = cv2.applyColorMap((t * 255).astype(np.uint8)[:, None], cv2.COLORMAP_JET)[:, 0, ::-1]
-    return lut.astype(np.uint8)
+    return colormap_rgb(values, 0.0, max(vmax, 1e-9), "jet")
+
+
+def capture_label(capture, out_dir, recorded: str | None = None) -> str:
+    """How a page in ``out_dir`` names its capture (:func:`workbench.report.display_path`).
+
+    ``recorded`` is params.json's ``capture_dir``, relative to the run folder; when the page is
+    written in a temporary folder inside the run folder, it tells which folder that is."""
+    import os
+
+    from .report import display_path
+
+    out_dir = Path(out_dir)
+    if recorded and not os.path.isabs(str(recorded)):
+        for base in (out_dir, out_dir.parent):
+            if os.path.realpath(base / recorded) == os.path.realpath(capture.path):
+                return display_path(capture.path, base)
+    return display_path(capture.path, out_dir)
 
 
 # ----------------------------------------------------------------------------- pages
 
 
-def stereo_page(out_dir: Path, capture, sparse, config_dict: dict, title: str = "Stereo front end"):
-    """Figs 2 and 3, counts, the disparity histogram; returns the Report (not yet written)."""
+def stereo_page(out_dir: Path, capture, sparse, config_dict: dict, title: str = "Stereo front end",
+                capture_name: str | None = None):
+    """Figs 2 and 3, counts, the disparity histogram; returns the Report (not yet written).
+
+    ``capture_name`` is how the page names the capture (default :func:`capture_label`)."""
     from .report import Report, histogram_png
 
     out_dir = Path(out_dir)
@@ -75,7 +95,7 @@ def stereo_page(out_dir: Path, capture, sparse, config_dict: dict, title: str = 
                        histogram_png({"x_left - x_right": disp}, bins=30, xlabel="disparity (px)",
                                      title="Disparity of the verified matches"))
     rep = Report(title)
-    rep.add_text("Input", f"Capture: {capture.path}\nRig: {capture.calib.rig}; image "
+    rep.add_text("Input", f"Capture: {capture_name or capture_label(capture, out_dir)}\nRig: {capture.calib.rig}; image "
                  f"{capture.calib.image_size_px[0]}x{capture.calib.image_size_px[1]} px.\n"
                  + ("Points are in millimetres (calibrated parallel rig)." if sparse.metric else
                     "Points are in unit-baseline units: the scale of a general pair is unknown until alignment."))
@@ -104,11 +124,12 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict) -> Path:
     """Write figs 2-5, tables and an interactive viewer for one reconstruction; returns the page."""
     from . import rendering
+    from .closest import point_to_surface_mm
     from .report import histogram_png, mesh_viewer_html
-    from .scan_eval import point_to_surface_mm
 
     out_dir = Path(out_dir)
-    rep = stereo_page(out_dir, capture, rec.sparse, params.get("config", {}), title="Reconstruction")
+    rep = stereo_page(out_dir, capture, rec.sparse, params.get("config", {}), title="Reconstruction",
+                      capture_name=capture_label(capture, out_dir, params.get("capture_dir")))
     t = rec.template
     fit = rec.fit
     tex_path = out_dir / "face_texture.png"
@@ -116,40 +137,41 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
     # fig 4: template vs deformed (template frame), coloured by the displacement
     disp = np.linalg.norm(fit.vertices_template_mm - t.vertices_mm, axis=1)
     vmax = max(float(np.percentile(disp, 99)), 1.0)
-    try:
-        rendering.check_renderer()
-        log.info("rendering report figures (the first render compiles shaders, ~15 s)")
-        views = []
-        for view in ("front", "left30", "profile"):
-            views.append(rendering.render_mesh(t.vertices_mm, t.faces, view=view))
-            views.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, view=view,
-                                               vertex_colors=_heat(disp, vmax)))
-        labels = ["template", f"fitted (colour = |d|, red = {vmax:.1f} mm)"] * 3
-        io.write_image_rgb(out_dir / "fig4_template_vs_fitted.png", rendering.image_grid(views, 2, labels))
-        rep.add_figure("Fig. 4 — template and fitted face", "fig4_template_vs_fitted.png",
-                       "Left: the template; right: the fitted face in the template's frame, coloured by how far "
-                       "each vertex moved (blue 0 mm, red at the 99th percentile).")
-        # fig 5: back-projection onto the left photo + textured 3-D model
-        K = capture.calib.K_left
-        w, h = capture.calib.image_size_px
-        cam = {"K": K, "width": w, "height": h}
-        wire = rendering.render_mesh_layers(rec.vertices_cam_mm, t.faces, view="camera", camera=cam,
-                                            vertex_colors=_heat(np.zeros(t.n_vertices), 1.0))
-        overlay = rendering.overlay_on_image(capture.left_rgb, wire.rgb, wire.coverage_mask, alpha=0.45)
-        overlay = _draw_projected_edges(overlay, rec.vertices_cam_mm, t.faces, K)
-        panels = [overlay]
-        if texture is not None:
-            for view in ("front", "left30", "right30"):
-                panels.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, uvs=t.uvs, texture=texture,
-                                                    view=view, width=w, height=h))
-        io.write_image_rgb(out_dir / "fig5_backprojection.png",
-                           rendering.image_grid(panels, 2, ["fitted mesh over the left image", "textured: front",
-                                                            "textured: left 30°", "textured: right 30°"][:len(panels)]))
-        rep.add_figure("Fig. 5 — back-projection and textured model", "fig5_backprojection.png",
-                       "The fitted mesh projected with the left camera's calibration over its image, and the "
-                       "model textured from the left image.")
-    except RuntimeError as exc:  # no renderer: the page still has everything else
-        rep.add_text("3-D figures", f"Not rendered: {exc}")
+    log.info("rendering report figures")
+    views = []
+    for view in ("front", "left30", "profile"):   # 480x360 panels: the page shows them at that size
+        views.append(rendering.render_mesh(t.vertices_mm, t.faces, view=view, width=480, height=360))
+        views.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, view=view, width=480, height=360,
+                                           vertex_colors=_heat(disp, vmax)))
+    labels = ["template", f"fitted (colour = |d|, red = {vmax:.1f} mm)"] * 3
+    io.write_image_rgb(out_dir / "fig4_template_vs_fitted.png", rendering.image_grid(views, 2, labels))
+    rep.add_figure("Fig. 4 — template and fitted face", "fig4_template_vs_fitted.png",
+                   "Left: the template; right: the fitted face in the template's frame, coloured by how far "
+                   "each vertex moved (blue 0 mm, red at the 99th percentile).")
+    # fig 5: back-projection onto the left photo (its lens model included) + textured 3-D model
+    w, h = capture.calib.image_size_px
+    cam = {"K": capture.calib.K_left, "width": w, "height": h, "dist": capture.calib.dist_left}
+    wire = rendering.render_mesh_layers(rec.vertices_cam_mm, t.faces, view="camera", camera=cam,
+                                        vertex_colors=_heat(np.zeros(t.n_vertices), 1.0), wireframe=True,
+                                        line_rgb=(0.24, 0.9, 1.0))
+    overlay = rendering.overlay_on_image(capture.left_rgb, wire.rgb, wire.coverage_mask, alpha=0.55)
+    pw = min(w, 640)                                 # panels at most 640 px wide, the capture's aspect
+    ph = int(round(h * pw / w))
+    if pw != w:
+        import cv2
+
+        overlay = cv2.resize(overlay, (pw, ph), interpolation=cv2.INTER_AREA)
+    panels = [overlay]
+    if texture is not None:
+        for view in ("front", "left30", "right30"):
+            panels.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, uvs=t.uvs, texture=texture,
+                                                view=view, width=pw, height=ph))
+    io.write_image_rgb(out_dir / "fig5_backprojection.png",
+                       rendering.image_grid(panels, 2, ["fitted mesh over the left image", "textured: front",
+                                                        "textured: left 30°", "textured: right 30°"][:len(panels)]))
+    rep.add_figure("Fig. 5 — back-projection and textured model", "fig5_backprojection.png",
+                   "The fitted mesh rendered through the left camera's calibration (lens distortion included) "
+                   "over its image, visible triangle edges drawn, and the model textured from the images.")
     # residuals
     d = point_to_surface_mm(rec.points_cam_mm, rec.vertices_cam_mm, t.faces)
     io.write_image_rgb(out_dir / "residual_hist.png",
@@ -179,17 +201,3 @@ def sample_texture(texture: np.ndarray, uvs: np.ndarray) -> np.ndarray:
     c = np.clip((uvs[:, 0] * w).astype(int), 0, w - 1)
     r = np.clip((uvs[:, 1] * h).astype(int), 0, h - 1)
     return texture[r, c]
-
-
-def _draw_projected_edges(img: np.ndarray, vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Mesh edges projected with K (OpenCV convention) drawn thin over the image."""
-    import cv2
-
-    p = vertices_cam @ np.asarray(K).T
-    uv = p[:, :2] / p[:, 2:3]
-    out = img.copy()
-    e = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1), axis=0)
-    for a, b in e:
-        cv2.line(out, tuple(np.round(uv[a]).astype(int)), tuple(np.round(uv[b]).astype(int)),
-                 (60, 230, 255), 1, cv2.LINE_AA)
-    return out
