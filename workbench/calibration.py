@@ -12,14 +12,15 @@ The paper calibrated its rig with Bouguet's Camera Calibration Toolbox; this is 
    :data:`DISTORTION_MODELS` (default ``"auto"``, below); every model's held-out reprojection error
    (K-fold over views) and predicted field uncertainty are measured for the report.
 3. :func:`calibrate_stereo`: ``stereoCalibrate`` on the views seen by both cameras, refining
-   intrinsics and extrinsics jointly (default; measured better than fixed intrinsics for focal
-   length, baseline and rotation) or with intrinsics fixed, giving ``X_right = R X_left + t`` (mm).
+   intrinsics and extrinsics jointly (default; against fixed intrinsics it halved the focal-length
+   error and cut the baseline error on synthetic rigs, README) or with intrinsics fixed, giving
+   ``X_right = R X_left + t`` (mm).
 
 Choosing the distortion model. A radial polynomial is only constrained where boards were seen;
 beyond them it extrapolates freely: a free k3 bent the image corners by 3 px on the shared
 ``calib_dev`` rig family, and on synthetic boards covering the central 60 % of the image a free k2
 did so by 4 px. The held-out reprojection error cannot see this (it is measured where boards
-are; models differed by < 2 % there). ``"auto"`` therefore propagates the intrinsics' covariance to
+are; models differed by 1-3 % there). ``"auto"`` therefore propagates the intrinsics' covariance to
 the distortion field over the whole image (:func:`field_uncertainty_px`) and takes the richest
 radial order (k1, k1 k2, k1 k2 k3; tangential p1 p2 always) whose predicted field uncertainty
 stays small (:func:`select_distortion_model`). With boards reaching the image corners this gives
@@ -162,7 +163,7 @@ class CalibrationConfig:
     heldout_alpha: float = 1e-3          # significance for the held-out under-fitting warning
     heldout_folds: int = 5               # K-fold over views for the held-out reprojection error
     compare_models: bool = True          # measure every model's held-out error (for the report)
-    stereo_mode: str = "refine"          # joint refinement measured better than fixed intrinsics (README table)
+    stereo_mode: str = "refine"          # joint refinement: focal and baseline errors measured lower (README)
     min_views: int = 4                   # Zhang's method needs >= 3 views of a plane; 4 leaves one to spare
 
     def __post_init__(self):
