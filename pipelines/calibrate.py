@@ -128,8 +128,13 @@ def run(image_dir: Path, out_json: Path, board, config, strict: bool = False, mo
         # mostly missing: most likely a wrong --board; say which size the images hold
         first = next(name for name in grays if name in skipped)
         hint = cal.suggest_board_size(grays[first], board)
-        advice = (f"a {hint[0]}x{hint[1]} board is found in {first}: pass --board {hint[0]}x{hint[1]}" if hint else
-                  "check --board (it counts inner corners: squares - 1 per side) and that the whole board is in view")
+        if hint:
+            advice = f"a {hint[0]}x{hint[1]} board is found in {first}: pass --board {hint[0]}x{hint[1]}"
+        elif board.kind == "charuco":
+            advice = (f"check --charuco (the marker dictionary; got {board.dictionary}), --board (inner corners: "
+                      "squares - 1 per side) and --marker-mm")
+        else:
+            advice = "check --board (it counts inner corners: squares - 1 per side) and that the whole board is in view"
         raise StageError("calibration", f"a {board.inner_corners[0]}x{board.inner_corners[1]} {board.kind} was found in "
                          f"{n_found} of the {len(grays)} images in {image_dir}; {advice}")
     for name, why in skipped.items():
