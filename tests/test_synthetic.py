@@ -589,9 +589,9 @@ def test_lens_distortion_in_the_written_capture(tmp_path):
     R, t = np.array(ext["R"]), np.array(ext["t"])
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     und = {}
-    for side, K, dist, P, clicks in (("left", cap.calib.K_left, cap.calib.dist_left, ext["P_left"], cap.landmarks_left_px),
-                                     ("right", cap.calib.K_right, cap.calib.dist_right, ext["P_right"],
-                                      cap.landmarks_right_px)):
+    views = (("left", cap.calib.K_left, cap.calib.dist_left, ext["P_left"], cap.landmarks_left_px),
+             ("right", cap.calib.K_right, cap.calib.dist_right, ext["P_right"], cap.landmarks_right_px))
+    for side, K, dist, P, clicks in views:
         Rs, ts = (np.eye(3), np.zeros(3)) if side == "left" else (R, t)
         uv = np.array([gt[n][f"uv_{side}"] for n in io.KEY_POINT_NAMES])
         ref, _ = cv2.projectPoints(xyz, cv2.Rodrigues(Rs)[0], ts, K, dist)

@@ -29,8 +29,8 @@ perspective-correct ones), then bilinear texture lookup and Lambertian shading
 frame (both views photometrically consistent). The wall, the board on it, the hand, neck and
 hair are analytic ray intersections. No shadows, no specular term.
 
-Library code: only :func:`make_test_capture` (a test helper) writes files, through
-:mod:`workbench.io`.
+Library code: only the test helpers :func:`write_capture_folder` and :func:`make_test_capture`
+write files, through :mod:`workbench.io`.
 """
 from __future__ import annotations
 
@@ -1611,7 +1611,8 @@ def _place_hand(mesh: TexturedMesh, rig: StereoRig, kp_left: dict, skin_rgb: np.
                 break                                            # moving further out only leaves the image
             if min(gaps) >= min_gap_px:
                 colour = np.clip(skin_rgb * rng.uniform(0.96, 1.04, 3), 0, 255)
-                details = {"type": "hand", "shape": "ellipsoid (hand-sized blob) beside the lower face, left camera frame",
+                details = {"type": "hand",
+                           "shape": "ellipsoid (hand-sized blob) beside the lower face, left camera frame",
                            "centre_left_mm": _rounded(centre), "semi_axes_mm": _rounded(axes),
                            "rotation_left": np.round(R, 6).tolist(), "colour_bgr": _rounded(colour[::-1], 2),
                            "placement_attempts": attempt,
