@@ -238,6 +238,33 @@ class MeshScene:
         return RayHits(t, fid, bary)
 
 
+    def plane_t(self, hits: RayHits, origins, directions) -> np.ndarray:
+        """(k,) float64 ray parameter of each hit recomputed on its triangle's plane (inf for
+        misses): exact where Embree's float32 distance loses up to ~1 mm at grazing incidence,
+        and cheaper than ``cast(exact=True)`` when the float32 barycentrics are enough."""
+        if not hasattr(self, "_planes"):
+            a = self.vertices[self.faces[:, 0]]
+            n = np.cross(self.vertices[self.faces[:, 1]] - a, self.vertices[self.faces[:, 2]] - a)
+            self._planes = (n, np.einsum("mc,mc->m", n, a))             # n . x = c on face m
+        n_all, c_all = self._planes
+        d = np.asarray(directions, np.float64)
+        o = np.asarray(origins, np.float64)
+        t = np.full(len(d), np.inf)
+        h = np.flatnonzero(hits.hit)
+        fid = hits.face_ids[h]
+        n = np.take(n_all, fid, axis=0)
+        if o.ndim == 1:
+            num = np.take(c_all - n_all @ o, fid)                        # per face, then per hit
+        else:
+            num = np.take(c_all, fid) - np.einsum("qc,qc->q", n, o[h])
+        den = np.einsum("qc,qc->q", n, d[h])
+        t32 = np.asarray(hits.t[h], np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            th = np.where(np.abs(den) > 1e-9 * np.abs(num), num / den, t32)
+        t[h] = np.where(th > 0, th, t32)
+        return t
+
+
 # The name the fit and the evaluation used before the scene replaced the numpy search.
 MeshDistance = MeshScene
 

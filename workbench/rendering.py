@@ -342,12 +342,31 @@ def visible_surface(vertices, faces, camera: ViewCamera, scene=None) -> SurfaceH
         x0, y0, x1, y1 = box
         ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
         u, vv = xs.ravel().astype(np.float64), ys.ravel().astype(np.float64)
-        hits = sc.cast(camera.eye, camera.rays(u, vv))
+        dirs = camera.rays(u, vv)
+        hits = sc.cast(camera.eye, dirs, exact=False)   # float32 weights, depth exact below
         pix = ys.ravel() * W + xs.ravel()
-        depth[pix] = hits.t
+        depth[pix] = sc.plane_t(hits, camera.eye, dirs)
         tri[pix] = hits.face_ids
         bary[pix] = hits.barycentric
     return SurfaceHits(depth.reshape(H, W), tri.reshape(H, W), bary.reshape(H, W, 3), camera)
+
+
+def surface_depth(vertices, faces, camera: ViewCamera, scene=None) -> np.ndarray:
+    """(h, w) float64 depth Z of the first hit through each pixel centre, inf where none: the
+    depth layer of :func:`visible_surface` alone (no triangle ids or weights to fill)."""
+    from .closest import MeshScene
+
+    v, f = _check_mesh(vertices, faces)
+    sc = MeshScene(v, f) if scene is None else scene
+    depth = np.full((camera.height, camera.width), np.inf)
+    box = _projected_box(camera, v[np.unique(f)])
+    if box is not None:
+        x0, y0, x1, y1 = box
+        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+        dirs = camera.rays(xs.ravel().astype(np.float64), ys.ravel().astype(np.float64))
+        hits = sc.cast(camera.eye, dirs, exact=False)
+        depth[y0:y1 + 1, x0:x1 + 1] = sc.plane_t(hits, camera.eye, dirs).reshape(ys.shape)
+    return depth
 
 
 def _projected_box(camera: ViewCamera, points_world: np.ndarray, margin_px: float = 1.0):
@@ -489,21 +508,6 @@ class _MeshShader:
             den = cv2.resize(chart, size, interpolation=cv2.INTER_AREA)[:, :, None]
             plain = cv2.resize(self.texture, size, interpolation=cv2.INTER_AREA)
             self.texture = np.where(den > 1e-6, num / np.maximum(den, 1e-6), plain).astype(np.float32)
-
-    def depth(self, hits, dirs: np.ndarray) -> np.ndarray:
-        """(k,) float64 depth Z of the hits, from the hit triangle's plane (float32 ray
-        distances lose ~1 mm at grazing incidence), inf for misses."""
-        z = np.full(len(dirs), np.inf)
-        m = hits.hit
-        tri = hits.face_ids[m]
-        n = np.take(self.face_n, tri, axis=0)
-        p0 = np.take(self.v, np.take(self.f[:, 0], tri), axis=0)
-        num = np.einsum("qc,qc->q", n, p0 - self.eye)
-        den = np.einsum("qc,qc->q", n, dirs[m])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(np.abs(den) > 1e-9 * np.abs(num), num / den, hits.t[m])
-        z[m] = np.where(t > 0, t, hits.t[m])
-        return z
 
     def shade(self, hits, dirs: np.ndarray, ideal_uv: np.ndarray):
         """(k,) hits of rays ``dirs`` (k, 3) through ideal pixels (k, 2) -> (rgb (k, 3) in
@@ -680,7 +684,7 @@ def _render(
             sh.reduce_texture(hits.face_ids[hits.hit])
             col, nrm = sh.shade(hits, dirs, _ideal_px(cam, u_c, v_c))
             hb = hits.hit.reshape(ys.shape)
-            db = sh.depth(hits, dirs).reshape(ys.shape)
+            db = sh.scene.plane_t(hits, cam.eye, dirs).reshape(ys.shape)   # exact depth
             col = np.where(hits.hit[:, None], col, bg).reshape(ys.shape + (3,))
             edge, near = _edge_pixels(hb, db)
             s = int(supersample)

@@ -334,7 +334,8 @@ def rasterize(points_px, faces, shape, depth=None) -> tuple[np.ndarray, np.ndarr
 
 def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None):
     """The covered pixels of :func:`rasterize`: rows, columns (k,) int64, triangle (k,) int64,
-    barycentrics (k, 3) float64, in row-major pixel order."""
+    barycentrics (k, 3) float64 (in a fixed order: the filled pixels row by row, then the ones
+    settled by rays)."""
     import cv2
 
     from .closest import MeshScene
@@ -362,9 +363,13 @@ def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None
         e[:, j, 1] = (r[:, 0] - q[:, 0]) * inv
         e[:, j, 2] = (q[:, 0] * r[:, 1] - r[:, 0] * q[:, 1]) * inv
 
+    e9 = e.reshape(-1, 9)
+
     def bary_of(t, x, y):
-        et = e[t]                                                     # (k, 3, 3)
-        return et[:, :, 0] * x[:, None] + et[:, :, 1] * y[:, None] + et[:, :, 2]
+        et = np.take(e9, t, axis=0)                                   # (k, 9): whole rows, fast
+        out = et[:, 2::3] + et[:, 0::3] * x[:, None]
+        out += et[:, 1::3] * y[:, None]
+        return out
 
     # candidate ids (+1, 0 = none) from OpenCV's polygon filler
     cand = np.zeros((h, w), np.int32)
@@ -379,11 +384,12 @@ def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None
     tri = np.full((h, w), -1, np.int64)
     lam_img = {}                                                      # name -> (rows, cols, barycentrics)
     if iz is None:
-        ys, xs = np.nonzero(filled)
-        t = cand[ys, xs].astype(np.int64) - 1                         # (k,) candidate triangle
+        idx = np.flatnonzero(filled)
+        ys, xs = np.divmod(idx, w)
+        t = np.take(cand.ravel(), idx).astype(np.int64) - 1           # (k,) candidate triangle
         lam = bary_of(t, xs.astype(float), ys.astype(float))
         good = (lam >= -1e-9).all(1)
-        tri[ys[good], xs[good]] = t[good]
+        tri.ravel()[idx[good]] = t[good]
         lam_img["fill"] = (ys[good], xs[good], lam[good])
         settle = rim & (tri < 0)
     else:
@@ -396,7 +402,7 @@ def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None
         lifted = np.column_stack([p_all, third / top if top > 0 else third])   # third axis in [0, 1]
         scene = MeshScene(lifted, f_all[ids])
         org = np.column_stack([sx, sy, np.full(len(sx), 2.0)]).astype(float)
-        hits = scene.cast(org, np.broadcast_to([0.0, 0.0, -1.0], org.shape))
+        hits = scene.cast(org, np.broadcast_to([0.0, 0.0, -1.0], org.shape), exact=False)
         hit = hits.hit
         t = ids[hits.face_ids[hit]]
         hy, hx = sy[hit], sx[hit]
@@ -409,8 +415,6 @@ def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None
     if not lam_img:
         return empty
     ys, xs, lam = (np.concatenate(z) for z in zip(*lam_img.values()))   # two disjoint sets
-    order = np.argsort(ys * w + xs, kind="stable")
-    ys, xs, lam = ys[order], xs[order], lam[order]
     return ys, xs, tri[ys, xs], lam
 
 
@@ -466,7 +470,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     """
     import cv2
 
-    from .rendering import sample_bilinear, visible_surface
+    from .rendering import sample_bilinear, surface_depth
 
     v, f = check_mesh(vertices_left, faces)
     uv = _checks.as_array(uvs, "uvs", (len(v), 2))
@@ -492,7 +496,11 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
             out += g
         return out
 
-    vn = vertex_normals(v, f)
+    # view-independent per-texel values once, in the left frame; each view rotates them
+    c0 = v.mean(0)                                                 # float32 stays precise near c0
+    X = interp(v - c0)                                             # (k, 3) texel points - c0
+    nrm = interp(vertex_normals(v, f))                             # (k, 3) smooth normals
+    nrm /= np.maximum(np.sqrt(np.einsum("kc,kc->k", nrm, nrm)), 1e-30)[:, None]
     a_, b_, c_ = (v[f[:, j]] for j in range(3))
     face_n = np.cross(b_ - a_, c_ - a_)                            # (m, 3), for the plane test
     tol = config.depth_tolerance_rel * float(np.linalg.norm(v.max(0) - v.min(0)))
@@ -501,18 +509,18 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     for view in views:
         h, w = view.image_rgb.shape[:2]
         cam = view.camera
-        vc = view.to_cam(v)                                        # (n, 3) float64, this camera
-        Xc = interp(vc)                                            # (k, 3) texel points
+        R32 = view.R.astype(np.float32)
+        Xc = X @ R32.T
+        Xc += (view.R @ c0 + view.t).astype(np.float32)            # (k, 3) texel points, this camera
         z = Xc[:, 2]
         front = z > 0
         with np.errstate(divide="ignore", invalid="ignore"):
             px = _project_cam_f32(Xc, view.K, view.dist)           # (k, 2) raw pixels
         px = np.where(front[:, None] & np.isfinite(px), px, np.float32(-1e9))
-        nc = interp(vn @ view.R.T)                                 # (k, 3) smooth normals, camera frame
-        cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(
-            np.sqrt(np.einsum("kc,kc->k", nc, nc) * np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
+        nc = nrm @ R32.T                                           # (k, 3) unit normals, camera frame
+        cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(np.sqrt(np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
         inside = front & (px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)
-        zb = visible_surface(v, f, cam).depth_mm
+        zb = surface_depth(v, f, cam)                              # (h, w) first-hit depth per pixel
         # pixels whose 3x3 neighbourhood is all mesh: silhouette pixels mix in the background
         interior = np.isfinite(zb)
         if view.mask is not None:
@@ -520,12 +528,19 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         interior = cv2.erode(interior.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
         col = np.clip(np.rint(px[:, 0]), 0, w - 1).astype(np.int64)
         row = np.clip(np.rint(px[:, 1]), 0, h - 1).astype(np.int64)
-        # depth at which the nearest pixel's own ray meets the texel's triangle plane: the
-        # texel is not on that ray, so its own depth would carry the surface's slope
-        xn, yn = cam._normalised(col.astype(float), row.astype(float))
-        ncf = np.take((face_n @ view.R.T).astype(np.float32), tk, axis=0)   # (k, 3) face normals, camera
-        num = np.einsum("kc,kc->k", ncf, Xc)
-        den = ncf[:, 0] * xn.astype(np.float32) + ncf[:, 1] * yn.astype(np.float32) + ncf[:, 2]
+        # depth at which the nearest pixel's own ray (camera z = 1) meets the texel's triangle
+        # plane n . x = c: the texel is not on that ray, so its own depth would carry the slope
+        if np.any(view.dist):
+            xn, yn = (q.astype(np.float32) for q in cam._normalised(col.astype(float), row.astype(float)))
+        else:
+            Ki = np.linalg.inv(view.K).astype(np.float32)
+            yn = Ki[1, 1] * row.astype(np.float32) + Ki[1, 2]
+            xn = Ki[0, 0] * col.astype(np.float32) + Ki[0, 1] * row.astype(np.float32) + Ki[0, 2]
+        n_cam = face_n @ view.R.T                                  # (m, 3)
+        c_cam = np.einsum("mc,mc->m", n_cam, view.to_cam(a_))      # (m,)
+        ncf = np.take(n_cam.astype(np.float32), tk, axis=0)        # (k, 3)
+        num = np.take(c_cam.astype(np.float32), tk)
+        den = ncf[:, 0] * xn + ncf[:, 1] * yn + ncf[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             z_plane = np.where(np.abs(den) > 1e-6 * np.abs(num) / np.maximum(np.abs(z), 1e-30), num / den, z)
         unoccluded = inside & (z_plane <= zb[row, col] + tol) & interior[row, col]
@@ -543,7 +558,8 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     for view, px, cos, inside, unoccluded in per_view:
         c = -cos if flipped else cos
         ok = unoccluded & (c > config.min_cos)
-        wgt = np.where(ok, np.clip(c, 0, 1) ** config.blend_power, 0.0).astype(np.float32)
+        cc = np.clip(c, 0, 1)
+        wgt = np.where(ok, cc * cc if config.blend_power == 2 else cc ** config.blend_power, 0).astype(np.float32)
         sample = sample_bilinear(view.image_rgb.astype(np.float32), px[ok])   # float: no rounding
         idx = chart_idx[ok]
         acc[idx] += wgt[ok, None] * sample
@@ -673,10 +689,13 @@ def push_pull_fill(image, known) -> np.ndarray:
     # push: from the coarsest, fill where a level has no weight
     c = levels[-1]
     filled = c[:, :, :nc] / np.maximum(c[:, :, nc:], 1e-30)
-    for c in reversed(levels[:-1]):
+    for level, c in reversed(list(enumerate(levels[:-1]))):
         h, w = c.shape[:2]
         up = cv2.resize(filled, (2 * filled.shape[1], 2 * filled.shape[0]), interpolation=cv2.INTER_LINEAR)
         up = up.reshape(2 * filled.shape[0], 2 * filled.shape[1], -1)[:h, :w]
+        if level == 0:                # weights 0 or 1 here: the known pixels are kept as they are
+            filled = up
+            break
         wt = c[:, :, nc:]
         mean = c[:, :, :nc] / np.maximum(wt, 1e-30)
         alpha = np.minimum(wt, 1.0)   # a level's pixel with any full weight is kept
