@@ -2,9 +2,9 @@
 PY      ?= python3
 VENV    := .venv
 VPY     := $(VENV)/bin/python
-SYSPKGS := libvulkan1 mesa-vulkan-drivers libusb-1.0-0 libegl1 libgl1
-export EGL_PLATFORM ?= surfaceless
-export OPEN3D_CPU_RENDERING ?= true
+# Open3D's wheel links libGL, libEGL (and through them libX11) and libusb when it is imported,
+# although nothing here draws with them: rendering is Embree ray casting on the CPU.
+SYSPKGS := libgl1 libegl1 libusb-1.0-0
 
 .PHONY: demo test setup syspkgs clean
 
@@ -16,7 +16,7 @@ test: setup
 
 setup: syspkgs $(VENV)/.installed
 
-# Headless rendering needs Mesa's Vulkan driver and EGL; install them when root, else say how.
+# Install the libraries `import open3d` needs when root, else say how.
 syspkgs:
 	@missing=""; for p in $(SYSPKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
@@ -24,7 +24,7 @@ syspkgs:
 	    echo "installing system packages:$$missing"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null || exit 1; \
 	  else \
-	    echo "Missing system packages for headless rendering. Run:"; \
+	    echo "Missing system libraries that 'import open3d' links. Run:"; \
 	    echo "  sudo apt-get install -y$$missing"; \
 	    echo "then run make again."; exit 1; \
 	  fi; \
