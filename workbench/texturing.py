@@ -388,9 +388,11 @@ def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None
         ys, xs = np.divmod(idx, w)
         t = np.take(cand.ravel(), idx).astype(np.int64) - 1           # (k,) candidate triangle
         lam = bary_of(t, xs.astype(float), ys.astype(float))
-        good = (lam >= -1e-9).all(1)
-        tri.ravel()[idx[good]] = t[good]
-        lam_img["fill"] = (ys[good], xs[good], lam[good])
+        good = lam.min(1) >= -1e-9
+        if not good.all():
+            idx, ys, xs, t, lam = idx[good], ys[good], xs[good], t[good], lam[good]
+        tri.ravel()[idx] = t
+        lam_img["fill"] = (ys, xs, lam)
         settle = rim & (tri < 0)
     else:
         settle = rim
@@ -551,31 +553,34 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     if all_cos.size and np.median(all_cos) < 0:
         flipped = True  # winding reversed: normals point into the head
 
-    wsum = np.zeros(S * S, np.float32)
-    acc = np.zeros((S * S, 3), np.float32)
+    k = len(chart_idx)
+    wsum = np.zeros(k, np.float32)                                 # per chart texel
+    acc = np.zeros((k, 3), np.float32)
     weights, stats = {}, {"size_px": S, "size_source": "config" if config.size_px is not None else "auto",
-                          "chart_texels": int(chart.sum()), "normals_flipped": flipped}
+                          "chart_texels": int(k), "normals_flipped": flipped}
     for view, px, cos, inside, unoccluded in per_view:
         c = -cos if flipped else cos
         ok = unoccluded & (c > config.min_cos)
-        cc = np.clip(c, 0, 1)
-        wgt = np.where(ok, cc * cc if config.blend_power == 2 else cc ** config.blend_power, 0).astype(np.float32)
+        cc = np.clip(c[ok], 0, 1)
+        wgt = (cc * cc if config.blend_power == 2 else cc ** config.blend_power).astype(np.float32)
         sample = sample_bilinear(view.image_rgb.astype(np.float32), px[ok])   # float: no rounding
-        idx = chart_idx[ok]
-        acc[idx] += wgt[ok, None] * sample
-        wsum[idx] += wgt[ok]
+        sample *= wgt[:, None]
+        acc[ok] += sample
+        wsum[ok] += wgt
         wimg = np.zeros(S * S, np.float32)
-        wimg[chart_idx] = wgt
+        wimg[chart_idx[ok]] = wgt
         weights[view.name] = wimg.reshape(S, S)
         stats[f"{view.name}_in_image_fraction"] = float(inside.mean()) if len(inside) else 0.0
         stats[f"{view.name}_visible_fraction"] = float(ok.mean()) if len(ok) else 0.0
-    seen = wsum > 0
-    if not seen.any():
-        raise StageError("texturing", f"no texel of the {len(chart_idx)} on the mesh is visible in any of "
+    seen_k = wsum > 0
+    if not seen_k.any():
+        raise StageError("texturing", f"no texel of the {k} on the mesh is visible in any of "
                          f"{len(views)} views (mesh behind the cameras or outside the images?)")
     texture = np.zeros((S * S, 3), np.float32)
-    texture[seen] = acc[seen] / wsum[seen, None]
+    texture[chart_idx[seen_k]] = acc[seen_k] / wsum[seen_k, None]
     texture = texture.reshape(S, S, 3)
+    seen = np.zeros(S * S, bool)
+    seen[chart_idx[seen_k]] = True
     seen = seen.reshape(S, S)
     if config.fill == "pushpull":
         texture = push_pull_fill(texture, seen)
@@ -684,8 +689,10 @@ def push_pull_fill(image, known) -> np.ndarray:
         h, w = c.shape[:2]
         if h % 2 or w % 2:
             c = np.pad(c, ((0, h % 2), (0, w % 2), (0, 0)))
-        H, W = c.shape[0] // 2, c.shape[1] // 2
-        levels.append(c.reshape(H, 2, W, 2, nc + 1).sum((1, 3)))
+        q = c[0::2, 0::2] + c[1::2, 0::2]                         # strided adds beat a 5-D sum
+        q += c[0::2, 1::2]
+        q += c[1::2, 1::2]
+        levels.append(q)
     # push: from the coarsest, fill where a level has no weight
     c = levels[-1]
     filled = c[:, :, :nc] / np.maximum(c[:, :, nc:], 1e-30)
