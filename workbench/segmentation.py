@@ -107,6 +107,13 @@ class SegmentationConfig:
                         face oval within this distance of the default model (loose: colour casts)
     min_seed_fraction : and at least this fraction of the oval must be such pixels, else
                         there is no face there (a wall, a greyscale image)
+    outer_mahalanobis_max, outer_brightness_fraction : outside the template's silhouette (the
+                        forehead extension and the margin) a pixel is skin only within this
+                        distance of the adapted model and this bright relative to the face:
+                        hair of a skin-like hue is darker or off-colour there
+    core_fraction, min_part_fraction : other blobs join the face when this fraction of them lies
+                        inside the template's silhouette and they have at least this fraction of
+                        the clicked blob's area
     min_landmarks_in_blob : with landmarks, the face blob is the skin blob that holds the most
                         clicked points, and it must hold at least this many
     """
@@ -122,10 +129,14 @@ class SegmentationConfig:
     region_margin: float = 0.03
     region_forehead_mm: float = 25.0
     region_chin_mm: float = 8.0
-    hair_brightness_fraction: float = 0.35
+    hair_brightness_fraction: float = 0.3
     seed_mahalanobis_max: float = 2.5
     min_seed_fraction: float = 0.15
     min_landmarks_in_blob: int = 3
+    core_fraction: float = 0.5
+    outer_mahalanobis_max: float = 3.0
+    outer_brightness_fraction: float = 0.6
+    min_part_fraction: float = 0.02
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,7 +274,7 @@ def _robust_gaussian(r: np.ndarray, g: np.ndarray, mask: np.ndarray, rounds: int
     return mean, cov, n
 
 
-def _segment_guided(rgb, r, g, brightness, landmarks_px, region, config, model) -> SkinResult:
+def _segment_guided(rgb, r, g, brightness, landmarks_px, region, core, config, model) -> SkinResult:
     """Skin segmentation bounded by the face oval and anchored on the clicked points."""
     import cv2
 
@@ -296,6 +307,12 @@ def _segment_guided(rgb, r, g, brightness, landmarks_px, region, config, model) 
     # hair has the chromaticity of skin but far less light (skin in shadow keeps ~45 %)
     seed_bright = _masked_median(brightness, seed & (d_skin <= 2.5 ** 2))
     skin &= brightness >= config.hair_brightness_fraction * seed_bright
+    if core is not None:
+        # beyond the template's own silhouette (up the forehead, where hair is) skin must match
+        # the face closely: lit like it and of its colour
+        outer = region & ~core
+        skin &= ~outer | ((d_skin <= config.outer_mahalanobis_max ** 2)
+                          & (brightness >= config.outer_brightness_fraction * seed_bright))
     dark = brightness < config.dark_hole_fraction * _masked_median(brightness, skin) if skin.any() else None
     m = skin.astype(np.uint8)
     if config.open_radius_px > 0:
@@ -322,7 +339,16 @@ def _segment_guided(rgb, r, g, brightness, landmarks_px, region, config, model) 
                          f"blob (it holds {int(votes[best]) if n > 1 else 0} of 5; largest blobs {sizes} px inside a "
                          f"face oval of {int(region.sum())} px); check the landmarks are on this image's face and "
                          f"the face is lit")
-    blob = labels == best
+    keep = np.zeros(n, bool)
+    keep[best] = True
+    if core is not None:
+        # brows, glasses or a shadow can cut the forehead or a cheek off the clicked blob: other
+        # blobs count when they lie mostly inside the template's own silhouette
+        inside = np.bincount(labels[core], minlength=n)
+        area = stats[:, cv2.CC_STAT_AREA]
+        keep |= (inside >= config.core_fraction * area) & (area >= config.min_part_fraction * area[best])
+        keep[0] = False
+    blob = keep[labels]
     hole = _fill_holes(blob) & region
     if dark is not None:
         hole &= ~dark
@@ -333,7 +359,7 @@ def _segment_guided(rgb, r, g, brightness, landmarks_px, region, config, model) 
 
 def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
                  model: SkinModel | None = None, landmarks_px: np.ndarray | None = None,
-                 face_region: np.ndarray | None = None) -> SkinResult:
+                 face_region: np.ndarray | None = None, face_core: np.ndarray | None = None) -> SkinResult:
     """Segment the face as the biggest skin-coloured blob and find its box.
 
     Parameters
@@ -349,6 +375,9 @@ def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
         (:func:`workbench.working.face_region_mask`, grown by the margin). Given both, the
         skin model is adapted on the oval, the mask is bounded by it, and the face is the skin
         blob holding the clicked points, not the biggest one (a board or a hand can be bigger).
+    face_core : (h, w) bool, optional
+        The template's silhouette alone: other skin blobs mostly inside it are face too (a
+        forehead cut off by glasses).
 
     Returns
     -------
@@ -380,7 +409,8 @@ def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
     h, w = rgb.shape[:2]
     r, g, brightness = _chromaticity(rgb)  # (h, w) each
     if landmarks_px is not None and face_region is not None:
-        return _segment_guided(rgb, r, g, brightness, landmarks_px, face_region, config, model)
+        return _segment_guided(rgb, r, g, brightness, landmarks_px, face_region,
+                               None if face_core is None else np.asarray(face_core, bool), config, model)
     skin0 = _mahalanobis2(r, g, model) <= config.mahalanobis_max ** 2
     blob = _biggest_blob(skin0, config.open_radius_px)
     used = model

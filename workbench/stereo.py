@@ -459,7 +459,8 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
         region = face_region_mask(template.vertices_mm, template.faces, pose, view.rgb.shape[:2],
                                   config.segmentation.region_margin * face_scale,
                                   config.segmentation.region_forehead_mm, config.segmentation.region_chin_mm)
-        skins.append(segment_skin(view.rgb, config.segmentation, landmarks_px=lm, face_region=region))
+        core = face_region_mask(template.vertices_mm, template.faces, pose, view.rgb.shape[:2])
+        skins.append(segment_skin(view.rgb, config.segmentation, landmarks_px=lm, face_region=region, face_core=core))
     skin_l, skin_r = skins
     stats["skin_px_working"] = {"left": int(skin_l.mask.sum()), "right": int(skin_r.mask.sum())}
     lap("segmentation")
