@@ -182,6 +182,10 @@ def main(argv=None) -> int:
     captures = args.captures or (sorted(DEV.glob("subject_*/capture")) if DEV.is_dir() else [SAMPLE])
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
+        # one untimed run first: imports, template loading and caches would count against capture 1
+        import reconstruct as reconstruct_pipeline
+
+        reconstruct_pipeline.run(captures[0], out / "warm_up")
         rows = []
         for c in captures:
             row = bench_capture(c, out / (c.parent.name if c.name == "capture" else c.name))
