@@ -57,8 +57,10 @@ def _matches_json(result) -> dict:
 
 
 def _stereo_json(capture, result, config, out_dir: Path) -> dict:
+    from workbench.report import display_path
+
     return {
-        "capture": os.path.relpath(os.path.abspath(capture.path), os.path.abspath(out_dir)),  # no absolute paths
+        "capture": display_path(capture.path, out_dir),  # no absolute path of this machine
         "rig": capture.calib.rig,
         "units": ("mm, left-camera frame" if result.metric else
                   "unit baseline (|T| = 1), left-camera frame: the scale of a general pair is unknown; "

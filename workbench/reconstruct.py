@@ -179,18 +179,18 @@ def _rescaled(fit: FitResult, c: float) -> FitResult:
 def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig, out_dir=None) -> dict:
     """The ``params.json`` document of a reconstruction.
 
-    ``capture_dir`` is the capture folder relative to ``out_dir`` (the folder params.json goes
-    to), so that no absolute path of this machine is written and a moved pair of folders still
-    resolves; without ``out_dir`` it is the capture folder's name.
+    ``capture_dir`` names the capture folder relative to ``out_dir`` (the folder params.json goes
+    to; :func:`workbench.report.display_path`), so that no absolute path of this machine is
+    written and a moved pair of folders still resolves; without ``out_dir``, its folder name.
     """
     import dataclasses
-    import os
+
+    from .report import display_path
 
     fit = rec.fit
     last = fit.history[-1]
     return {
-        "capture_dir": (os.path.relpath(os.path.abspath(capture.path), os.path.abspath(out_dir))
-                        if out_dir is not None else capture.path.name),
+        "capture_dir": display_path(capture.path, out_dir) if out_dir is not None else capture.path.name,
         "template": rec.template.variant,
         "fit_mode": fit.mode,
         "units": "mm",

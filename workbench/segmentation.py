@@ -262,16 +262,21 @@ def _box(mask: np.ndarray, threshold: float) -> tuple[int, int, int, int]:
 def _robust_gaussian(r: np.ndarray, g: np.ndarray, mask: np.ndarray, rounds: int = 3, keep: float = 2.5):
     """Gaussian of (r, g) over ``mask`` refitted on its own inliers (within ``keep`` sigma) a few
     times, so that brows, lashes, glasses and lips inside the face oval do not widen it."""
-    import cv2
-
-    m = mask.view(np.uint8)
-    mean, cov, n = _masked_gaussian(r, g, m)
-    for _ in range(rounds):
-        inl = ((_mahalanobis2(r, g, SkinModel(mean, cov)) <= keep ** 2) & mask).view(np.uint8)
-        if cv2.countNonZero(inl) < 10:
+    x, y = r[mask].astype(np.float64), g[mask].astype(np.float64)  # the selected pixels only
+    sel = np.ones(len(x), bool)
+    for i in range(rounds + 1):
+        xs, ys = x[sel], y[sel]
+        mean = np.array([xs.mean(), ys.mean()])
+        cov = np.cov(xs, ys) + 1e-8 * np.eye(2)
+        if i == rounds:
             break
-        mean, cov, n = _masked_gaussian(r, g, inl)
-    return mean, cov, n
+        inv = np.linalg.inv(cov)
+        dx, dy = x - mean[0], y - mean[1]
+        inl = inv[0, 0] * dx * dx + 2 * inv[0, 1] * dx * dy + inv[1, 1] * dy * dy <= keep ** 2
+        if inl.sum() < 10:
+            break
+        sel = inl
+    return mean, cov, int(sel.sum())
 
 
 def _segment_guided(rgb, r, g, brightness, landmarks_px, region, core, config, model) -> SkinResult:

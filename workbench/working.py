@@ -94,6 +94,15 @@ class FacePose2D:
 _IMAGE_FROM_TEMPLATE = np.diag([1.0, -1.0, -1.0])
 
 
+def _rodrigues(om: np.ndarray) -> np.ndarray:
+    th = float(np.sqrt(om @ om))
+    if th < 1e-12:
+        return np.eye(3)
+    k = om / th
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+
+
 def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2D:
     """Fit ``uv ≈ s (R x)[:2] + t`` to the five key points (6 unknowns, 10 equations).
 
@@ -101,7 +110,6 @@ def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2
     the nose tip's depth makes yaw and pitch observable.
     """
     from scipy.optimize import least_squares
-    from scipy.spatial.transform import Rotation
 
     X = _checks.as_array(template_points_mm, "template_points_mm", (-1, 3))
     uv = _checks.as_array(uv_px, "uv_px", (len(X), 2))
@@ -109,14 +117,15 @@ def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2
     s0 = float(np.sqrt((uc ** 2).sum() / max((Xc[:, :2] ** 2).sum(), 1e-12)))
 
     def unpack(p):
-        R = Rotation.from_rotvec(p[:3]).as_matrix() @ _IMAGE_FROM_TEMPLATE
+        R = _rodrigues(p[:3]) @ _IMAGE_FROM_TEMPLATE
         return R, float(np.exp(p[3])), p[4:6]
 
     def resid(p):
         R, s, t = unpack(p)
-        return ((s * (X @ R.T)[:, :2] + t) - uv).ravel()
+        return ((s * (X @ R[:2].T) + t) - uv).ravel()
 
     p0 = np.r_[0.0, 0.0, 0.0, np.log(max(s0, 1e-9)), uv.mean(0) - s0 * (X.mean(0) @ _IMAGE_FROM_TEMPLATE.T)[:2]]
+    scale_px = max(float(np.sqrt((uc ** 2).sum(1).mean())), 1e-9)
     best = None
     for yaw in (0.0, 0.35, -0.35):  # a turned head can start on the wrong side of the nose
         p = p0.copy()
@@ -124,6 +133,8 @@ def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2
         sol = least_squares(resid, p, method="lm")
         if best is None or sol.cost < best.cost:
             best = sol
+        if np.sqrt(2 * best.cost / len(X)) < 0.02 * scale_px:  # fits to click noise: no other start needed
+            break
     R, s, t = unpack(best.x)
     rms = float(np.sqrt(np.mean(resid(best.x).reshape(-1, 2) ** 2 * 2)))
     return FacePose2D(R, s, np.asarray(t, float), rms)
