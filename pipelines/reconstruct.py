@@ -1,12 +1,20 @@
 """Reconstruct a textured parametric face from one stereo capture.
 
     python pipelines/reconstruct.py CAPTURE_DIR --out OUT_DIR [--matcher svd|relaxation|sift]
-        [--fit none|paper|joint|fine] [--template full|paper] [--no-texture] [--no-report]
+        [--fit none|paper|joint|fine] [--template full|paper] [--landmarks file|auto]
+        [--no-texture] [--no-report]
 
 Writes into OUT_DIR: face.ply (fitted mesh, left-camera frame, mm, template connectivity and
 vertex order), sparse.ply (the sparse corners, same frame), params.json, timings.json, and with
 texture face.obj / face.mtl / face_texture.png. All files appear only when every stage
 succeeded; on failure the pipeline exits 1 with the stage and its numbers, and writes error.json.
+
+The five key points come from the capture's landmarks.json (``--landmarks file``, the default)
+or are found in both images (``--landmarks auto``: MediaPipe's face mesh, matched between the
+views; needs ``pip install '.[auto]'``; workbench/landmarks_auto.py), as they are when the capture
+has no landmarks.json. Automatic points are written to OUT_DIR/landmarks.json (capture format:
+check them, correct them with pipelines/pick_landmarks.py, copy them into the capture) and drawn
+in OUT_DIR/landmarks.png.
 """
 from __future__ import annotations
 
@@ -25,19 +33,51 @@ from workbench import io, log  # noqa: E402
 from workbench.types import StageError  # noqa: E402
 
 RESULT_FILES = ("face.ply", "sparse.ply", "params.json", "timings.json", "face.obj", "face.mtl",
-                "face_texture.png", "report.html")
+                "face_texture.png", "report.html", "landmarks.json", "landmarks.png")
+
+
+def _has_landmarks(capture_dir: Path) -> bool:
+    capture_dir = Path(capture_dir)
+    if not (capture_dir / "calib.json").exists() and (capture_dir / "capture").is_dir():
+        capture_dir = capture_dir / "capture"
+    return (capture_dir / "landmarks.json").is_file()
 
 
 def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str = "fine", template: str = "full",
-        texture: bool = True, report: bool = True) -> dict:
-    """Run the pipeline; returns params.json's content. Raises StageError / CaptureError."""
+        texture: bool = True, report: bool = True, landmarks: str | None = None) -> dict:
+    """Run the pipeline; returns params.json's content. Raises StageError / CaptureError.
+
+    ``landmarks``: "file" (landmarks.json), "auto" (detected) or None (file when the capture
+    has one, else auto).
+    """
     from workbench.reconstruct import build_config, params_json, reconstruct
 
     config = build_config(matcher, fit, template)
-    capture = io.read_capture(capture_dir)
+    missing = landmarks is None and not _has_landmarks(capture_dir)
+    landmarks = ("auto" if missing else "file") if landmarks is None else landmarks
+    auto = None
+    if landmarks == "auto":
+        from workbench.landmarks_auto import read_capture_auto
+
+        t_lm = time.perf_counter()
+        try:
+            capture, auto = read_capture_auto(capture_dir)
+        except ImportError as exc:
+            if missing:
+                raise ImportError(f"{capture_dir} has no landmarks.json, so the five key points must be found "
+                                  f"automatically, and {exc}") from exc
+            raise
+        t_lm = time.perf_counter() - t_lm
+        log.info("landmarks: found by %s (%d of 5 matched between the views) in %.2f s", auto.detector,
+                 int(auto.refined.sum()), t_lm)
+    elif landmarks == "file":
+        capture = io.read_capture(capture_dir)
+    else:
+        raise ValueError(f"landmarks must be one of ['auto', 'file'] or None; got {landmarks!r}")
     t0 = time.perf_counter()
     rec = reconstruct(capture, config)
     params = params_json(rec, capture, config, out_dir)
+    params["landmarks_source"] = "capture landmarks.json" if auto is None else f"automatic: {auto.detector}"
     timings = dict(rec.timings_s)
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in RESULT_FILES:  # a stale result must not pass for this run's
@@ -53,6 +93,12 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
             _texture(tmp, rec, capture)
             timings["texture"] = time.perf_counter() - t1
         timings["reconstruct_with_outputs"] = time.perf_counter() - t0
+        if auto is not None:
+            from workbench.landmarks_auto import landmarks_json, overlay_image
+
+            timings["landmarks_auto"] = t_lm
+            io.write_json(tmp / "landmarks.json", landmarks_json(auto))
+            io.write_image_rgb(tmp / "landmarks.png", overlay_image(capture.left_rgb, capture.right_rgb, auto))
         io.write_json(tmp / "params.json", params)
         io.write_json(tmp / "timings.json", {"units": "s", **timings})
         if report:
@@ -77,24 +123,29 @@ def _texture(tmp: Path, rec, capture) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("capture_dir", type=Path, help="capture folder (with left.png, right.png, calib.json, landmarks.json)")
+    ap.add_argument("capture_dir", type=Path,
+                    help="capture folder (left.png, right.png, calib.json; landmarks.json unless --landmarks auto)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
     ap.add_argument("--matcher", default="relaxation", choices=["svd", "relaxation", "sift"], help="corner matcher (default: %(default)s)")
     ap.add_argument("--fit", default="fine", choices=["none", "paper", "joint", "fine"],
                     help="parameter estimation mode; none = alignment only (default: %(default)s)")
     ap.add_argument("--template", default="full", choices=["full", "paper"], help="template resolution (default: %(default)s)")
+    ap.add_argument("--landmarks", default=None, choices=["file", "auto"],
+                    help="the five key points: the capture's landmarks.json, or found automatically (needs "
+                         "pip install '.[auto]'); default: file, auto when the capture has no landmarks.json")
     ap.add_argument("--no-texture", action="store_true", help="skip the texture bake")
     ap.add_argument("--no-report", action="store_true", help="skip report.html")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         params = run(args.capture_dir, args.out, args.matcher, args.fit, args.template,
-                     texture=not args.no_texture, report=not args.no_report)
-    except (StageError, io.CaptureError) as exc:
+                     texture=not args.no_texture, report=not args.no_report, landmarks=args.landmarks)
+    except (StageError, io.CaptureError, ImportError) as exc:
         args.out.mkdir(parents=True, exist_ok=True)
         for name in RESULT_FILES:  # an earlier run's result must not pass for this one's
             (args.out / name).unlink(missing_ok=True)
-        io.write_json(args.out / "error.json", {"error": str(exc), "stage": getattr(exc, "stage", "input")})
+        stage = getattr(exc, "stage", "landmarks" if isinstance(exc, ImportError) else "input")
+        io.write_json(args.out / "error.json", {"error": str(exc), "stage": stage})
         print(f"reconstruct failed: {exc}", file=sys.stderr)
         return 1
     c = params["correspondence"]
