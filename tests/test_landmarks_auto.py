@@ -201,8 +201,8 @@ def test_reconstruct_pipeline_landmarks_auto(tmp_path):
 def test_dev_sets_automatic_landmarks_fit_like_clicked():
     """All eight dev captures (parallel, general, distortion, 1280x960, hair, neck, clutter, yaw):
     a face in every view, and the fit from automatic points is within 0.8 mm rigid median where
-    clicked points give <= 0.65 mm (measured: clicked 0.39-0.64, automatic 0.41-0.64 there; the
-    two captures at 0.75 / 0.88 clicked gave 0.85 / 0.97 automatic)."""
+    clicked points give <= 0.65 mm (measured at e90a61b: clicked 0.39-0.64, automatic 0.42-0.65
+    there; the two captures at 0.80 / 0.95 clicked gave 0.86 / 1.09 automatic)."""
     from workbench.evaluation import read_ground_truth
     from workbench.reconstruct import build_config, reconstruct
     from workbench.scan_eval import read_gt_five_points, scan_to_mesh
