@@ -35,9 +35,10 @@ log = logging.getLogger("workbench")
 
 
 def _load_reconstruction(rdir: Path):
-    from workbench import affect, io
-    from workbench.alignment import Similarity
-    from workbench.template import load_template
+    from workbench import io
+    from workbench.affect import library as affect
+    from workbench.fit.alignment import Similarity
+    from workbench.fit.template import load_template
 
     ppath = rdir / "params.json"
     if not ppath.is_file():
@@ -58,7 +59,7 @@ def _load_reconstruction(rdir: Path):
 
 def _relative(path: Path, start: Path) -> str:
     """``path`` as the outputs name it: relative, never an absolute path of this machine."""
-    from workbench.report import display_path
+    from workbench.report.html import display_path
 
     return display_path(path, start)
 
@@ -87,7 +88,8 @@ def resolve_capture_dir(rdir: Path, params: dict, capture_dir: Path | None = Non
 def _texture(rdir: Path, params: dict, template, verts, size_px, timings: dict, out: Path,
              capture_dir: Path | None = None) -> tuple[np.ndarray, dict]:
     """(texture, comparison dict): face_texture.png if present, else a bake from the capture."""
-    from workbench import io, texturing
+    from workbench import io
+    from workbench.texture import texturing
 
     stats: dict = {}
     png = rdir / "face_texture.png"
@@ -122,8 +124,8 @@ def _texture(rdir: Path, params: dict, template, verts, size_px, timings: dict, 
 
 def _comparison(library, template, verts, sim, frames, other) -> dict:
     """Both transfer methods on the template itself and on the fitted face."""
-    from workbench import affect
-    from workbench.template import REGION_NAMES
+    from workbench.affect import library as affect
+    from workbench.fit.template import REGION_NAMES
 
     s0 = np.asarray(template.vertices_mm, float)
     on_template, on_face, ratios = [], [], []
@@ -176,8 +178,11 @@ def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", textu
 
     ``texture_size`` None bakes at the size the images support (texturing.auto_texture_size);
     ``capture_dir`` overrides params.json's (and forces a bake from it)."""
-    from workbench import affect, gltf, io, rendering
-    from workbench.report import Report
+    from workbench import io
+    from workbench.affect import library as affect
+    from workbench.affect import gltf
+    from workbench.render import rendering
+    from workbench.report.html import Report
 
     timings: dict = {}
     t0 = time.perf_counter()
@@ -261,8 +266,8 @@ def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", textu
         rep.add_text("Texture note", tex_stats.get("note", ""))
     rep.add_table("Bandwidth", {k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in bandwidth.items()})
     rep.add_table("glTF validation", validation)
-    from workbench.report import mesh_viewer_html
-    from workbench.report_pages import sample_texture
+    from workbench.report.html import mesh_viewer_html
+    from workbench.report.pages import sample_texture
 
     rep.add_html("<h2>Interactive avatar</h2><p>Drag to rotate; the sliders blend the emotions (morph targets, "
                  "as in avatar.glb).</p>" + mesh_viewer_html(
@@ -274,7 +279,7 @@ def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", textu
 
 
 def main(argv=None) -> int:
-    from workbench import affect
+    from workbench.affect import library as affect
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("reconstruct_dir", type=Path, help="output folder of pipelines/reconstruct.py")

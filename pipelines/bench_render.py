@@ -20,7 +20,7 @@ and 1280x960 (median of 5), and ``--renders`` renders alternating idle gaps (sle
 gaps (numpy work) of 0.2 s between them, counting stalls (a render over 10x the median or 2 s).
 
 Everything runs on one compute thread: OMP/BLAS variables are set before numpy loads, OpenCV
-gets ``setNumThreads(1)`` and Open3D follows ``OMP_NUM_THREADS`` (``workbench.closest``).
+gets ``setNumThreads(1)`` and Open3D follows ``OMP_NUM_THREADS`` (``workbench.surface.closest``).
 """
 from __future__ import annotations
 
@@ -91,8 +91,9 @@ class _PngTimer:
 def bench_capture(capture_dir: Path, out: Path) -> dict:
     import reconstruct as reconstruct_pipeline
 
-    from workbench import io, texturing
-    from workbench.reconstruct import build_config, reconstruct
+    from workbench import io
+    from workbench.texture import texturing
+    from workbench.fit.reconstruct import build_config, reconstruct
 
     capture = io.read_capture(capture_dir)
     sift = sift_reference_s(capture)
@@ -131,8 +132,8 @@ def bench_capture(capture_dir: Path, out: Path) -> dict:
 
 
 def bench_renders(n_renders: int, gap_s: float = 0.2) -> dict:
-    from workbench import rendering
-    from workbench.template import load_template
+    from workbench.render import rendering
+    from workbench.fit.template import load_template
 
     t = load_template("full")
     rng = np.random.default_rng(0)

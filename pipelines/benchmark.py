@@ -41,7 +41,7 @@ from pathlib import Path  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from workbench import io, log  # noqa: E402
-from workbench.benchmark import (  # noqa: E402
+from workbench.eval.benchmark import (  # noqa: E402
     SMOOTHING_VARIANTS, VARIANTS, BenchmarkConfig, SubjectResult, bar_chart_png, iter_results,
     list_subjects, summarize)
 
@@ -89,7 +89,7 @@ def _write_subject(subject_out: Path, result: SubjectResult) -> None:
         io.write_json(subject_out / "params.json", o.params)
         io.write_json(subject_out / "timings.json", {"units": "s", **o.timings_s})
         if o.textured is not None:
-            from workbench.texturing import write_textured_obj
+            from workbench.texture.texturing import write_textured_obj
 
             t = o.textured
             write_textured_obj(subject_out, t.vertices, t.faces, t.uvs, t.texture_rgb)
@@ -204,7 +204,7 @@ def _subject_table(record: dict) -> list[dict]:
 
 def _write_report(out_dir: Path, summary: dict, results: list[SubjectResult]) -> None:
     try:
-        from workbench.report import Report, histogram_png
+        from workbench.report.html import Report, histogram_png
     except ImportError:
         _write_minimal_report(out_dir, summary)
         return
@@ -280,7 +280,7 @@ def _write_report(out_dir: Path, summary: dict, results: list[SubjectResult]) ->
 
 
 def _write_minimal_report(out_dir: Path, summary: dict) -> None:
-    """Fallback when workbench.report is not importable: the summary as one escaped page."""
+    """Fallback when workbench.report.html is not importable: the summary as one escaped page."""
     import html
     import json
 

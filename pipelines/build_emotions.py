@@ -16,12 +16,13 @@ REPO = Path(__file__).resolve().parent.parent
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=REPO / "meshes" / "emotions.json",
+    ap.add_argument("--out", type=Path, default=REPO / "workbench" / "meshes" / "emotions.json",
                     help="output JSON (default: %(default)s)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    from workbench import affect, io
-    from workbench.template import load_template
+    from workbench import io
+    from workbench.affect import library as affect
+    from workbench.fit.template import load_template
 
     lib = affect.build_library(load_template("full"))
     io.write_json(args.out, affect.library_to_json(lib))

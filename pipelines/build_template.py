@@ -15,8 +15,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from workbench import io  # noqa: E402
-from workbench.template import MESHES_DIR, template_to_json  # noqa: E402
-from workbench.template_build import build_full_template, build_paper_template  # noqa: E402
+from workbench.fit.template import MESHES_DIR, template_to_json  # noqa: E402
+from workbench.fit.template_build import build_full_template, build_paper_template  # noqa: E402
 
 
 def main(argv=None) -> int:

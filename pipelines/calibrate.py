@@ -101,7 +101,8 @@ def _publish(tmp: Path, out_json: Path, report_dir: Path) -> None:
 
 def run(image_dir: Path, out_json: Path, board, config, strict: bool = False, move_mm: float | None = None) -> dict:
     """Calibrate from ``image_dir`` and write ``out_json`` and its report; returns the calib dict."""
-    from workbench import calibration as cal, calibration_report as rep
+    from workbench.acquire import calibration as cal
+    from workbench.report import calibration as rep
 
     t0 = time.perf_counter()
     ids, left_paths, right_paths = find_pairs(image_dir)
@@ -228,7 +229,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     out = args.out or Path(__file__).resolve().parents[1] / "reports" / f"calibrate_{args.image_dir.resolve().name}" / "calib.json"
     try:
-        from workbench import calibration as cal
+        from workbench.acquire import calibration as cal
 
         kw = {}
         if args.charuco:

@@ -50,7 +50,7 @@ face is the template deformed within its bounds and textured with a procedural s
 exact). Each section links to its pipeline's full report.</p>
 {''.join(rows)}
 <h2>Time per step</h2><table>{t}</table>
-<p>Figures are ray-cast on the CPU (Open3D's Embree scene, <code>workbench/rendering.py</code>): no display, GPU or
+<p>Figures are ray-cast on the CPU (Open3D's Embree scene, <code>workbench/render/rendering.py</code>): no display, GPU or
 renderer process.</p></body></html>
 """
     path = out / "index.html"
@@ -60,7 +60,7 @@ renderer process.</p></body></html>
 
 def _relative(path: Path, start: Path) -> str:
     """``path`` as the outputs name it: relative, never an absolute path of this machine."""
-    from workbench.report import display_path
+    from workbench.report.html import display_path
 
     return display_path(path, start)
 
@@ -71,7 +71,7 @@ def run(capture_dir: Path, out: Path) -> Path:
     import smooth_compare
     import stereo as stereo_pipeline
 
-    from workbench.scan_eval import read_gt_five_points, scan_to_mesh
+    from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 
     out.mkdir(parents=True, exist_ok=True)
     timings, sections, total = {}, [], 4

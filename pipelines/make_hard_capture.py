@@ -22,7 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from workbench import io, synthetic  # noqa: E402
+from workbench import io  # noqa: E402
+from workbench.synth import synthetic  # noqa: E402
 
 log = logging.getLogger("workbench.make_hard_capture")
 
@@ -58,7 +59,7 @@ def main(argv=None) -> int:
     capture, meta = synthetic.build_test_capture(rig=args.rig, conditions=conditions, seed=args.seed,
                                                  image_scale=scale, supersampling=args.supersampling,
                                                  click_noise_px=args.click_noise_px, name=args.out.name,
-                                                 generator="pipelines/make_hard_capture.py (workbench.synthetic)")
+                                                 generator="pipelines/make_hard_capture.py (workbench.synth.synthetic)")
     synthetic.write_capture_folder(args.out, capture, meta)
     log.info("wrote %s (%s rig, seed %d, %dx%d, conditions %s) in %.2f s", args.out, args.rig, args.seed,
              *capture.rig.left.image_size_px, meta["hard_conditions"] or "none", time.perf_counter() - t0)

@@ -4,7 +4,7 @@
     python pipelines/make_sample.py --rig general --seed 7 --out /tmp/general_capture
 
 The face is the full template deformed by a seeded random alpha in [-0.8, 0.8], painted with
-the procedural skin texture (workbench.skin_texture), turned by a small random head rotation
+the procedural skin texture (workbench.texture.skin_texture), turned by a small random head rotation
 and placed about 650 mm in front of the left camera; the rig is a parallel one (baseline
 90-100 mm, the face centred between the cameras) or a general one (right camera swung
 10-20 deg around the face). The folder follows the stereo dev-set format
@@ -22,7 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from workbench import io, synthetic  # noqa: E402
+from workbench import io  # noqa: E402
+from workbench.synth import synthetic  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "samples" / "sample_capture"
@@ -35,7 +36,7 @@ def build_capture(seed: int = DEFAULT_SEED, rig_type: str = "parallel", supersam
     """Draw a subject and a rig from ``seed`` and render them -> (SyntheticCapture, meta dict)."""
     return synthetic.build_test_capture(rig=rig_type, seed=seed, supersampling=supersampling,
                                         click_noise_px=click_noise_px, name=name,
-                                        generator="pipelines/make_sample.py (workbench.synthetic)")
+                                        generator="pipelines/make_sample.py (workbench.synth.synthetic)")
 
 
 def write_capture_folder(out_dir: Path, capture, meta: dict) -> None:

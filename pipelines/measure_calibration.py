@@ -4,10 +4,10 @@ noise, blur and lens, for each distortion model and stereo mode.
     python pipelines/measure_calibration.py [--seeds 3] [--out reports/measure_calibration]
 
 Each scenario renders a board set through the toed-in synthetic rig of
-:func:`workbench.board_synth.toed_in_rig` (640 x 480, f ~ 990 px, 96 mm baseline), detects the
+:func:`workbench.synth.board_synth.toed_in_rig` (640 x 480, f ~ 990 px, 96 mm baseline), detects the
 corners once, and calibrates it with every (distortion model, stereo mode) combination. Errors
 against the truth, worst of the two cameras: focal length (%), principal point (px), distortion
-field over the whole image (p95 and max px, see :func:`workbench.calibration.distortion_field`),
+field over the whole image (p95 and max px, see :func:`workbench.acquire.calibration.distortion_field`),
 rotation (deg), baseline (%). Writes ``table.md`` and ``results.json`` to the output folder and
 prints the table (medians over seeds; the max over seeds in ``results.json``).
 """
@@ -45,7 +45,7 @@ TARGETS = {"focal_pct": 0.5, "pp_px": 3.0, "field_p95_px": 0.5, "field_max_px": 
 
 def errors(stereo, rig) -> dict:
     """Errors of a StereoCalibration against a SyntheticRig, worst of the two cameras."""
-    from workbench import calibration as cal
+    from workbench.acquire import calibration as cal
 
     out = {"focal_pct": 0.0, "pp_px": 0.0, "field_p95_px": 0.0, "field_max_px": 0.0}
     for est, true in ((stereo.left, rig.left), (stereo.right, rig.right)):
@@ -62,7 +62,8 @@ def errors(stereo, rig) -> dict:
 
 
 def run_scenario(n_views, coverage, noise, blur, k3, seed, combos=COMBOS) -> dict:
-    from workbench import board_synth, calibration as cal
+    from workbench.synth import board_synth
+    from workbench.acquire import calibration as cal
 
     rig = board_synth.toed_in_rig(k3=k3)
     board = cal.BoardSpec((9, 6), 25.0)

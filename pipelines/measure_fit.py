@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from workbench import io  # noqa: E402
-from workbench.scan_eval import read_gt_five_points, scan_to_mesh  # noqa: E402
+from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh  # noqa: E402
 from workbench.types import StageError  # noqa: E402
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2] / "shared" / "data" / "stereo_dev"
@@ -35,13 +35,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="also write all numbers here")
     ap.add_argument("--set", default="", help="FitConfig overrides, e.g. tikhonov=0,landmark_weight=1")
     args = ap.parse_args(argv)
-    from workbench.evaluation import read_ground_truth
-    from workbench.reconstruct import build_config, reconstruct
+    from workbench.eval.evaluation import read_ground_truth
+    from workbench.fit.reconstruct import build_config, reconstruct
 
     overrides = {}
     for kv in filter(None, args.set.split(",")):
         k, v = kv.split("=")
-        kind = type(getattr(__import__("workbench.deformation", fromlist=["FitConfig"]).FitConfig(), k))
+        kind = type(getattr(__import__("workbench.fit.deformation", fromlist=["FitConfig"]).FitConfig(), k))
         overrides[k] = v.lower() in ("1", "true", "yes") if kind is bool else kind(v)
     subjects = sorted(p for p in args.dataset.iterdir() if (p / "capture").is_dir() and (p / "gt").is_dir())
     if not subjects:

@@ -57,7 +57,7 @@ def resample_capture(capture, factor: float):
     """The capture as a camera with ``factor`` times the pixels would have taken it."""
     import cv2
 
-    from workbench.working import _scale_K
+    from workbench.stereo.working import _scale_K
 
     w, h = capture.calib.image_size_px
     size = (int(round(w * factor)), int(round(h * factor)))
@@ -72,9 +72,9 @@ def resample_capture(capture, factor: float):
 
 
 def run_one(subject: Path, capture, gt, config, pixel_metrics: bool = True) -> dict:
-    from workbench.evaluation import stereo_metrics
-    from workbench.reconstruct import reconstruct
-    from workbench.scan_eval import read_gt_five_points, scan_to_mesh
+    from workbench.eval.evaluation import stereo_metrics
+    from workbench.fit.reconstruct import reconstruct
+    from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 
     t0 = time.perf_counter()
     try:
@@ -107,8 +107,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import cv2
 
-    from workbench.evaluation import read_ground_truth
-    from workbench.reconstruct import build_config
+    from workbench.eval.evaluation import read_ground_truth
+    from workbench.fit.reconstruct import build_config
 
     cv2.setNumThreads(1)
     config = build_config()

@@ -30,7 +30,12 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from workbench import corners, evaluation, io, matching, segmentation, stereo  # noqa: E402
+from workbench import io  # noqa: E402
+from workbench.stereo import corners  # noqa: E402
+from workbench.eval import evaluation  # noqa: E402
+from workbench.stereo import matching  # noqa: E402
+from workbench.stereo import segmentation  # noqa: E402
+from workbench.stereo import two_view as stereo  # noqa: E402
 from workbench.types import StageError  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "stereo_dev"

@@ -31,7 +31,7 @@ DEFAULT_CAPTURE = Path(__file__).resolve().parents[1] / "samples" / "sample_capt
 
 def run(capture: Path, port: int = 0, out: Path | None = None, open_browser: bool = False) -> int:
     """Serve the picker for ``capture`` until Done / Ctrl-C; returns how many times it saved."""
-    from workbench.landmark_picker import PickerServer, PickerSession
+    from workbench.acquire.landmark_picker import PickerServer, PickerSession
 
     session = PickerSession.open(capture, out)
     server = PickerServer(session, port)

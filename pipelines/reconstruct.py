@@ -11,7 +11,7 @@ succeeded; on failure the pipeline exits 1 with the stage and its numbers, and w
 
 The five key points come from the capture's landmarks.json (``--landmarks file``, the default)
 or are found in both images (``--landmarks auto``: MediaPipe's face mesh, matched between the
-views; needs ``pip install '.[auto]'``; workbench/landmarks_auto.py), as they are when the capture
+views; needs ``pip install '.[auto]'``; workbench/fit/landmarks_auto.py), as they are when the capture
 has no landmarks.json. Automatic points are written to OUT_DIR/landmarks.json (capture format:
 check them, correct them with pipelines/pick_landmarks.py, copy them into the capture) and drawn
 in OUT_DIR/landmarks.png.
@@ -50,14 +50,14 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
     ``landmarks``: "file" (landmarks.json), "auto" (detected) or None (file when the capture
     has one, else auto).
     """
-    from workbench.reconstruct import build_config, params_json, reconstruct
+    from workbench.fit.reconstruct import build_config, params_json, reconstruct
 
     config = build_config(matcher, fit, template)
     missing = landmarks is None and not _has_landmarks(capture_dir)
     landmarks = ("auto" if missing else "file") if landmarks is None else landmarks
     auto = None
     if landmarks == "auto":
-        from workbench.landmarks_auto import read_capture_auto
+        from workbench.fit.landmarks_auto import read_capture_auto
 
         t_lm = time.perf_counter()
         try:
@@ -94,7 +94,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
             timings["texture"] = time.perf_counter() - t1
         timings["reconstruct_with_outputs"] = time.perf_counter() - t0
         if auto is not None:
-            from workbench.landmarks_auto import landmarks_json, overlay_image
+            from workbench.fit.landmarks_auto import landmarks_json, overlay_image
 
             timings["landmarks_auto"] = t_lm
             io.write_json(tmp / "landmarks.json", landmarks_json(auto))
@@ -103,7 +103,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
         io.write_json(tmp / "timings.json", {"units": "s", **timings})
         if report:
             try:
-                from workbench.report_pages import reconstruct_report
+                from workbench.report.pages import reconstruct_report
             except ImportError:
                 reconstruct_report = None
             if reconstruct_report is not None:
@@ -115,7 +115,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
 
 def _texture(tmp: Path, rec, capture) -> None:
     try:
-        from workbench import texturing
+        from workbench.texture import texturing
     except ImportError:
         return
     texturing.texture_reconstruction(tmp, rec, capture)

@@ -123,7 +123,7 @@ def _gt_points(gt_path: Path):
 
 def _relative(path: Path, start: Path) -> str:
     """``path`` as the outputs name it: relative, never an absolute path of this machine."""
-    from workbench.report import display_path
+    from workbench.report.html import display_path
 
     return display_path(path, start)
 
@@ -136,7 +136,7 @@ def _template_axes(v: np.ndarray, frame: str) -> np.ndarray:
 def _closeup_camera(v_ref: np.ndarray, width: int, height: int, zoom: float = 3.2):
     """A camera of the ``left30`` orientation, ``zoom`` times closer-framed, centred on the point
     nearest the viewer (the nose tip of a face): the region where smoothing shows most."""
-    from workbench import rendering
+    from workbench.render import rendering
 
     centre = 0.5 * (v_ref.min(0) + v_ref.max(0))
     cam = rendering.view_camera("left30", centre, width, height)
@@ -150,8 +150,8 @@ def _closeup_camera(v_ref: np.ndarray, width: int, height: int, zoom: float = 3.
 
 def _colour_panels(meshes: dict, values: dict, vmin: float, vmax: float, cmap: str, frame_axes, w=360, h=400):
     """Front renders of each mesh coloured per vertex by ``values[name]`` (NaN: grey)."""
-    from workbench import rendering
-    from workbench.report import colormap_rgb
+    from workbench.render import rendering
+    from workbench.report.html import colormap_rgb
 
     imgs = []
     for name, (mv, mf, _) in meshes.items():
@@ -168,8 +168,8 @@ def _colour_panels(meshes: dict, values: dict, vmin: float, vmax: float, cmap: s
 
 def _hist_grid(before: np.ndarray, after: dict, bins, xlabel: str, title: str) -> np.ndarray:
     """One overlaid before/after histogram per method, 2 per row."""
-    from workbench import rendering
-    from workbench.report import histogram_png
+    from workbench.render import rendering
+    from workbench.report.html import histogram_png
 
     panels = [histogram_png({"input (before)": before, f"{m} (after)": a}, bins=bins, xlabel=xlabel,
                             title=f"{title}: {m}", width=520, height=300, share=True) for m, a in after.items()]
@@ -177,10 +177,13 @@ def _hist_grid(before: np.ndarray, after: dict, bins, xlabel: str, title: str) -
 
 
 def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | None) -> dict:
-    from workbench import io, quality, rendering, smoothing
-    from workbench.closest import point_to_surface_mm
-    from workbench.report import Report, colorbar_png
-    from workbench.template import TEMPLATE_VARIANTS, load_template
+    from workbench import io
+    from workbench.surface import quality
+    from workbench.render import rendering
+    from workbench.surface import smoothing
+    from workbench.surface.closest import point_to_surface_mm
+    from workbench.report.html import Report, colorbar_png
+    from workbench.fit.template import TEMPLATE_VARIANTS, load_template
 
     t0 = time.perf_counter()
     v, f, uvs, _ = _read_mesh(mesh_path)   # the texture is not shown: geometry is
@@ -327,7 +330,7 @@ def _smoothness_rows(results: dict, with_gt: bool) -> list:
 
 
 def main(argv=None) -> int:
-    from workbench import smoothing
+    from workbench.surface import smoothing
 
     valid = list(smoothing.METHODS) + list(smoothing.FAIRING_METHODS)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -57,7 +57,7 @@ def _matches_json(result) -> dict:
 
 
 def _stereo_json(capture, result, config, out_dir: Path) -> dict:
-    from workbench.report import display_path
+    from workbench.report.html import display_path
 
     return {
         "capture": display_path(capture.path, out_dir),  # no absolute path of this machine
@@ -88,7 +88,8 @@ def _publish(tmp: Path, out_dir: Path) -> None:
 
 def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation") -> Path:
     """Reconstruct ``capture_dir`` and write the outputs to ``out_dir``; returns ``out_dir``."""
-    from workbench import matching, stereo
+    from workbench.stereo import matching
+    from workbench.stereo import two_view as stereo
 
     capture = io.read_capture(capture_dir)
     config = stereo.StereoConfig(matching=dataclasses.replace(matching.MatchingConfig(), method=matcher))
@@ -102,7 +103,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation") -> Path:
         io.write_ply_points(tmp / "sparse.ply", result.points_cam, result.colors_rgb)
         io.write_json(tmp / "matches.json", _matches_json(result))
         io.write_json(tmp / "stereo.json", _stereo_json(capture, result, config, out_dir))
-        from workbench.report_pages import stereo_page
+        from workbench.report.pages import stereo_page
 
         page = stereo_page(tmp, capture, result, dataclasses.asdict(config))
         page.add_timings(result.timings_s)

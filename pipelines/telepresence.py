@@ -11,7 +11,7 @@ RECON_DIR is an output folder of ``pipelines/reconstruct.py``: ``params.json``
 (``template``, ``camera_from_template``), ``face.ply`` (or ``face.obj``; template connectivity,
 left camera frame, mm) and ``face_texture.png``.
 
-``--out`` plays the scripted animation (``workbench.telepresence.SCRIPT``: every emotion and
+``--out`` plays the scripted animation (``workbench.telepresence.codec.SCRIPT``: every emotion and
 three blends, 11.4 s at 25 fps, with head motion) at the three levels of the paper's §1 and
 writes into DIR: ``avatar.wbav`` (the package), ``stream.wbes`` (the emotion stream file),
 ``video.webm`` (the same animation rendered offscreen, VP9), ``telepresence.json``,
@@ -61,15 +61,16 @@ class Reconstruction:
 
     @property
     def face_mm(self) -> np.ndarray:
-        """Face frame: template axes, true size (module docstring of workbench.telepresence)."""
+        """Face frame: template axes, true size (module docstring of workbench.telepresence.codec)."""
         return (self.vertices_cam_mm - self.sim.t) @ self.sim.R
 
 
 def load_reconstruction(rdir: Path) -> Reconstruction:
     """Read a reconstruct folder; ValueError naming the missing or malformed file."""
-    from workbench import affect, io
-    from workbench.alignment import Similarity
-    from workbench.template import load_template
+    from workbench import io
+    from workbench.affect import library as affect
+    from workbench.fit.alignment import Similarity
+    from workbench.fit.template import load_template
 
     rdir = Path(rdir)
     if not rdir.is_dir():
@@ -104,8 +105,8 @@ def load_reconstruction(rdir: Path) -> Reconstruction:
 def _uncoded_frames(rec: Reconstruction, animation) -> np.ndarray:
     """(T, n, 3) face-frame vertices of the animation without any coding: affect's percentage
     transfer and blend in float64, float pose."""
-    from workbench import affect
-    from workbench.telepresence import EMOTIONS, pose_matrix
+    from workbench.affect import library as affect
+    from workbench.telepresence.codec import EMOTIONS, pose_matrix
 
     library = affect.load_library(rec.template.variant)
     frames = affect.emotion_frames(library, rec.template, rec.vertices_cam_mm, rec.sim, "percentage",
@@ -118,7 +119,7 @@ def _uncoded_frames(rec: Reconstruction, animation) -> np.ndarray:
 
 
 def _decoded_frames(model, avatar, config, values) -> np.ndarray:
-    from workbench import telepresence as tp
+    from workbench.telepresence import codec as tp
 
     w, pose = tp.dequantize(config, values)
     return np.stack([tp.animate(model, avatar.vertices_mm, w[i], None if pose is None else pose[i])
@@ -223,7 +224,8 @@ def browser_latency(server, seconds: float) -> dict:
 
 
 def _build(rec: Reconstruction, avatar_cfg, stream_cfg):
-    from workbench import affect, telepresence as tp
+    from workbench.affect import library as affect
+    from workbench.telepresence import codec as tp
 
     model = tp.receiver_model(rec.template, affect.load_library(rec.template.variant))
     package = tp.encode_avatar(rec.face_mm, rec.texture_rgb, model, avatar_cfg)
@@ -234,8 +236,9 @@ def _build(rec: Reconstruction, avatar_cfg, stream_cfg):
 
 def run(rdir: Path, out: Path, avatar_cfg=None, stream_cfg=None, renderer: str = "auto", video_crf=(40, 30, 50),
         latency_s: float = 0.0, video_size_px=VIDEO_SIZE_PX) -> dict:
-    from workbench import io, telepresence as tp
-    from workbench.report import Report
+    from workbench import io
+    from workbench.telepresence import codec as tp
+    from workbench.report.html import Report
 
     avatar_cfg = avatar_cfg or tp.AvatarConfig()
     stream_cfg = stream_cfg or tp.StreamConfig()
@@ -385,8 +388,8 @@ def run(rdir: Path, out: Path, avatar_cfg=None, stream_cfg=None, renderer: str =
 
 
 def _report(out: Path, rec, res: dict, animation) -> None:
-    from workbench import telepresence as tp
-    from workbench.report import Report
+    from workbench.telepresence import codec as tp
+    from workbench.report.html import Report
 
     rep = Report(f"Telepresence: {rec.name}")
     rep.add_text("What travels", (
@@ -443,7 +446,7 @@ def _report(out: Path, rec, res: dict, animation) -> None:
 
 
 def serve(rdir: Path, port: int, seconds: float | None, avatar_cfg=None, stream_cfg=None) -> dict:
-    from workbench import telepresence as tp
+    from workbench.telepresence import codec as tp
 
     avatar_cfg = avatar_cfg or tp.AvatarConfig()
     stream_cfg = stream_cfg or tp.StreamConfig()
@@ -470,7 +473,7 @@ def serve(rdir: Path, port: int, seconds: float | None, avatar_cfg=None, stream_
 
 
 def main(argv=None) -> int:
-    from workbench import telepresence as tp
+    from workbench.telepresence import codec as tp
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("reconstruct_dir", type=Path, help="output folder of pipelines/reconstruct.py")
@@ -493,7 +496,7 @@ def main(argv=None) -> int:
                     help="frames between keyframes (default: %(default)s)")
     ap.add_argument("--no-pose", action="store_true", help="no head pose in the stream or the animation")
     ap.add_argument("--renderer", default="auto", choices=list(tp.RENDERERS),
-                    help="video frames: workbench.rendering, the numpy fallback, or auto = workbench falling back to "
+                    help="video frames: workbench.render.rendering, the numpy fallback, or auto = workbench falling back to "
                          "numpy (default: %(default)s)")
     ap.add_argument("--video-crf", default="40,30,50", help="VP9 constant-quality values; the first is video.webm "
                     "(default: %(default)s)")

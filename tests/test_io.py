@@ -102,7 +102,7 @@ def test_missing_folder(tmp_path):
 
 
 def test_obj_parser_keeps_vertex_order(repo_root):
-    v, f, uv = io.read_obj_mesh(repo_root / "meshes" / "canonical_face_model.obj")
+    v, f, uv = io.read_obj_mesh(repo_root / "workbench" / "meshes" / "canonical_face_model.obj")
     assert v.shape == (468, 3) and f.shape == (898, 3) and uv.shape == (468, 2)
     np.testing.assert_allclose(v[4], [0.0, -0.463, 7.587], atol=1e-3)  # landmark 4 = nose tip
 

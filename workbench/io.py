@@ -1,7 +1,7 @@
 """Every file read and write of the capture format; units and index base are fixed here.
 
 The capture folder format is that of the stereo dev set (``capture/`` only; ground truth in
-``gt/`` is read by :mod:`workbench.evaluation` alone):
+``gt/`` is read by :mod:`workbench.eval.evaluation` alone):
 
 - ``left.png``, ``right.png``: 8-bit RGB images of equal size;
 - ``calib.json``: ``image_size`` [w, h], ``K_left``, ``K_right`` (3x3, px), ``dist_left``,

@@ -1,0 +1,351 @@
+"""The landmark picker: its server and page, driven in headless Chromium by clicking.
+
+Chromium is driven through the DevTools protocol over ``--remote-debugging-pipe`` (the browser's
+fds 3 and 4, NUL-separated JSON), stdlib only: no browser download, no npm. The tests that need
+Chromium skip when Debian's ``chromium`` package is not installed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import select
+import shutil
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench import io
+from workbench.acquire.landmark_picker import PickerServer, PickerSession, epipolar_model, landmarks_json
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "samples" / "sample_capture" / "capture"
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="Debian package 'chromium' is not installed")
+
+
+@pytest.fixture
+def capture(tmp_path):
+    """A copy of the sample capture (parallel rig) whose landmarks.json the test may overwrite."""
+    d = tmp_path / "capture"
+    shutil.copytree(SAMPLE, d)
+    return d
+
+
+def _calibrated_capture(dst: Path) -> tuple[Path, dict]:
+    """The sample images with a toed-in, distorting calibrated rig's calib.json."""
+    import cv2
+
+    shutil.copytree(SAMPLE, dst)
+    R = cv2.Rodrigues(np.array([0.01, -0.07, 0.004]))[0]
+    calib = {"image_size": [640, 480], "rig": "calibrated",
+             "K_left": [[990.0, 0, 322], [0, 992, 238], [0, 0, 1]], "K_right": [[1003.0, 0, 315], [0, 1001, 244], [0, 0, 1]],
+             "dist_left": [-0.14, 0.07, 0.0006, -0.0004, 0.0], "dist_right": [-0.1, 0.03, -0.0003, 0.0005, 0.0],
+             "R": R.tolist(), "t": [-96.0, -1.5, 3.0]}
+    io.write_json(dst / "calib.json", calib)
+    return dst, calib
+
+
+# ----------------------------------------------------------------------------- server, no browser
+
+
+def _post(url, obj):
+    req = urllib.request.Request(url, data=json.dumps(obj).encode(), headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())
+
+
+def test_landmarks_json_validates():
+    pts = {n: {"left": [10.25, 20.5], "right": [5.125, 20.5]} for n in io.KEY_POINT_NAMES}
+    assert landmarks_json(pts, (640, 480))["points"]["nose_tip"]["left"] == [10.25, 20.5]
+    del pts["nose_tip"]["right"]
+    with pytest.raises(ValueError, match="nose tip .* right image"):
+        landmarks_json(pts, (640, 480))
+    pts["nose_tip"]["right"] = [700, 10]
+    with pytest.raises(ValueError, match="outside the 640x480"):
+        landmarks_json(pts, (640, 480))
+    with pytest.raises(ValueError, match="unknown key point"):
+        landmarks_json({"chin": {}}, (640, 480))
+
+
+def test_epipolar_model_by_rig(capture, tmp_path):
+    assert epipolar_model(io.read_calibration(capture / "calib.json"))["kind"] == "pose"
+    d, _ = _calibrated_capture(tmp_path / "cal")
+    assert epipolar_model(io.read_calibration(d / "calib.json"))["rig"] == "calibrated"
+    c = json.loads((capture / "calib.json").read_text())
+    c = {k: c[k] for k in ("image_size", "K_left", "K_right", "dist_left", "dist_right")} | {"rig": "general"}
+    io.write_json(tmp_path / "gen.json", c)
+    m = epipolar_model(io.read_calibration(tmp_path / "gen.json"))
+    assert m["kind"] == "none" and "general" in m["reason"]
+
+
+def test_server_state_save_and_errors(capture):
+    session = PickerSession.open(capture.parent)                  # the parent of capture/ works too
+    server = PickerServer(session, 0)
+    import threading
+
+    t = threading.Thread(target=server.serve_until_done, daemon=True)
+    t.start()
+    try:
+        with urllib.request.urlopen(server.url + "state.json", timeout=10) as r:
+            state = json.loads(r.read())
+        assert state["names"] == list(io.KEY_POINT_NAMES) and state["image_size"] == [640, 480]
+        assert set(state["points"]) == set(io.KEY_POINT_NAMES)     # the existing landmarks.json is loaded
+        with urllib.request.urlopen(server.url + "left.png", timeout=10) as r:
+            assert r.read() == (capture / "left.png").read_bytes()
+        pts = json.loads(json.dumps(state["points"]))
+        pts["nose_tip"]["left"] = [400.123, 221.987]
+        code, body = _post(server.url + "save", {"points": pts})
+        assert code == 200 and body["file"] == "landmarks.json"
+        left, right = io.read_landmarks(capture / "landmarks.json", (640, 480))
+        assert left[2].tolist() == [400.123, 221.987]
+        del pts["left_eye_inner_corner"]
+        code, body = _post(server.url + "save", {"points": pts})
+        assert code == 400 and "left eye inner corner" in body["error"]
+        code, _ = _post(server.url + "quit", {})
+        assert code == 200
+        t.join(5)
+        assert not t.is_alive()
+    finally:
+        server.shutdown()
+
+
+def test_pipeline_bad_capture_is_a_clear_error(tmp_path):
+    r = subprocess.run([sys.executable, str(REPO / "pipelines" / "pick_landmarks.py"), str(tmp_path / "none")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "does not exist" in r.stderr and "Traceback" not in r.stderr
+    d = tmp_path / "cap"
+    shutil.copytree(SAMPLE, d)
+    (d / "right.png").unlink()
+    r = subprocess.run([sys.executable, str(REPO / "pipelines" / "pick_landmarks.py"), str(d)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "right.png" in r.stderr and "Traceback" not in r.stderr
+
+
+# ----------------------------------------------------------------------------- headless Chromium
+
+
+class Chromium:
+    """Minimal DevTools-protocol client over --remote-debugging-pipe."""
+
+    def __init__(self, tmp: Path):
+        r_cmd, w_cmd = os.pipe()          # we write commands -> browser reads fd 3
+        r_ev, w_ev = os.pipe()            # browser writes fd 4 -> we read
+
+        def child_fds():                  # the pipe ends become the child's fds 3 and 4 (inheritable)
+            a, b = os.dup(r_cmd), os.dup(w_ev)   # above 4: copying first keeps dup2 from clobbering one
+            os.dup2(a, 3)
+            os.dup2(b, 4)
+
+        # close_fds=False: subprocess would otherwise close 3 and 4 after preexec_fn; every other fd
+        # Python opened is close-on-exec anyway
+        self.proc = subprocess.Popen(
+            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-extensions",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             "--remote-debugging-pipe", f"--user-data-dir={tmp / 'chromium-profile'}", "--window-size=1400,800",
+             "about:blank"],
+            close_fds=False, preexec_fn=child_fds, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(r_cmd)
+        os.close(w_ev)
+        self.w, self.r = w_cmd, r_ev
+        self.buf, self.next_id, self.events = b"", 0, []
+        targets = self.call("Target.getTargets")["targetInfos"]
+        page = next(t for t in targets if t["type"] == "page")
+        self.session = self.call("Target.attachToTarget", targetId=page["targetId"], flatten=True)["sessionId"]
+        for domain in ("Page", "Runtime"):
+            self.call(f"{domain}.enable", session=True)
+
+    def _read(self, timeout: float) -> dict:
+        end = time.monotonic() + timeout
+        while b"\0" not in self.buf:
+            left = end - time.monotonic()
+            if left <= 0 or not select.select([self.r], [], [], left)[0]:
+                raise TimeoutError("no answer from Chromium")
+            chunk = os.read(self.r, 1 << 16)
+            if not chunk:
+                raise RuntimeError("Chromium closed the pipe")
+            self.buf += chunk
+        msg, self.buf = self.buf.split(b"\0", 1)
+        return json.loads(msg)
+
+    def call(self, method: str, session: bool = False, timeout: float = 30, **params):
+        self.next_id += 1
+        msg = {"id": self.next_id, "method": method, "params": params}
+        if session:
+            msg["sessionId"] = self.session
+        os.write(self.w, json.dumps(msg).encode() + b"\0")
+        while True:
+            m = self._read(timeout)
+            if m.get("id") == self.next_id:
+                if "error" in m:
+                    raise RuntimeError(f"{method}: {m['error']}")
+                return m.get("result", {})
+            self.events.append(m)
+
+    def evaluate(self, expr: str, timeout: float = 30):
+        r = self.call("Runtime.evaluate", session=True, timeout=timeout, expression=expr, returnByValue=True,
+                      awaitPromise=True)
+        if "exceptionDetails" in r:
+            raise RuntimeError(f"{expr}: {r['exceptionDetails']}")
+        return r["result"].get("value")
+
+    def wait_for(self, expr: str, timeout: float = 20):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.evaluate(expr):
+                return
+            time.sleep(0.1)
+        raise TimeoutError(f"page never satisfied {expr}")
+
+    def mouse(self, kind: str, x: float, y: float, buttons: int = 1):
+        self.call("Input.dispatchMouseEvent", session=True, type=kind, x=x, y=y, button="left",
+                  buttons=buttons, clickCount=1)
+
+    def click(self, x: float, y: float):
+        self.mouse("mouseMoved", x, y, 0)
+        self.mouse("mousePressed", x, y)
+        self.mouse("mouseReleased", x, y, 0)
+
+    def errors(self) -> list:
+        out = []
+        for m in self.events:
+            if m.get("method") == "Runtime.exceptionThrown":
+                out.append(m["params"]["exceptionDetails"].get("text"))
+            if m.get("method") == "Runtime.consoleAPICalled" and m["params"]["type"] == "error":
+                out.append(str(m["params"]["args"]))
+        return out
+
+    def close(self):
+        try:
+            self.call("Browser.close", timeout=5)
+        except (RuntimeError, TimeoutError, OSError):
+            pass
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        os.close(self.w)
+        os.close(self.r)
+
+
+@pytest.fixture
+def picker(tmp_path):
+    """Start pipelines/pick_landmarks.py on a capture; yields (start(capture) -> url)."""
+    procs = []
+
+    def start(capture: Path) -> str:
+        p = subprocess.Popen([sys.executable, str(REPO / "pipelines" / "pick_landmarks.py"), str(capture)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(p)
+        line = p.stdout.readline()
+        assert "http://127.0.0.1:" in line, line + p.stderr.read()
+        return line.split("open ", 1)[1].split(" ", 1)[0]
+
+    yield start
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+            p.wait(10)
+
+
+@pytest.fixture
+def browser(tmp_path):
+    b = Chromium(tmp_path)
+    yield b
+    b.close()
+
+
+def _open(browser, url):
+    browser.call("Page.navigate", session=True, url=url)
+    browser.wait_for("typeof picker !== 'undefined' && picker.S.ready === true")
+
+
+@needs_chromium
+@pytest.mark.timeout(180)
+def test_click_ten_points_and_save(capture, picker, browser):
+    (capture / "landmarks.json").unlink()                        # start with nothing placed
+    url = picker(capture)
+    _open(browser, url)
+    rng = np.random.default_rng(7)
+    names = list(io.KEY_POINT_NAMES)
+    want = {n: {"left": [float(x) for x in rng.uniform([40, 40], [600, 440]).round(3)],
+                "right": [float(x) for x in rng.uniform([40, 40], [600, 440]).round(3)]} for n in names}
+    for k, n in enumerate(names):                                # select the point, click it in both views
+        browser.evaluate(f"document.getElementById('kp_{n}').click()")
+        for side in ("left", "right"):
+            x, y = browser.evaluate(f"picker.imageToClient('{side}', {want[n][side][0]}, {want[n][side][1]})")
+            browser.click(x, y)
+    assert browser.evaluate("document.getElementById('save').disabled") is False
+    x, y = browser.evaluate("(() => { const r = document.getElementById('save').getBoundingClientRect();"
+                            " return [r.left + r.width / 2, r.top + r.height / 2]; })()")
+    browser.click(x, y)
+    browser.wait_for("document.getElementById('status').textContent.startsWith('saved')")
+    left, right = io.read_landmarks(capture / "landmarks.json", (640, 480))
+    for i, n in enumerate(names):
+        assert np.linalg.norm(left[i] - want[n]["left"]) < 0.5, (n, left[i], want[n]["left"])
+        assert np.linalg.norm(right[i] - want[n]["right"]) < 0.5, (n, right[i], want[n]["right"])
+    assert not browser.errors()
+
+
+@needs_chromium
+@pytest.mark.timeout(180)
+def test_drag_an_existing_guess(capture, picker, browser):
+    before_l, before_r = io.read_landmarks(capture / "landmarks.json", (640, 480))
+    url = picker(capture)
+    _open(browser, url)
+    x0, y0 = browser.evaluate(f"picker.imageToClient('right', {before_r[2][0]}, {before_r[2][1]})")
+    target = [before_r[2][0] + 6.4, before_r[2][1] - 3.7]
+    x1, y1 = browser.evaluate(f"picker.imageToClient('right', {target[0]}, {target[1]})")
+    browser.mouse("mouseMoved", x0, y0, 0)
+    browser.mouse("mousePressed", x0, y0)
+    for s in np.linspace(0, 1, 6)[1:]:
+        browser.mouse("mouseMoved", x0 + s * (x1 - x0), y0 + s * (y1 - y0))
+    browser.mouse("mouseReleased", x1, y1, 0)
+    assert np.linalg.norm(np.array(browser.evaluate("picker.S.pts.nose_tip.right")) - target) < 0.5
+    # a click near the active point's own marker puts it exactly there
+    target = [target[0] + 1.83, target[1] + 2.41]
+    browser.click(*browser.evaluate(f"picker.imageToClient('right', {target[0]}, {target[1]})"))
+    browser.evaluate("picker.save()")
+    left, right = io.read_landmarks(capture / "landmarks.json", (640, 480))
+    assert np.linalg.norm(right[2] - target) < 0.5                   # nose tip moved where it was dropped
+    assert np.abs(np.delete(right, 2, 0) - np.delete(before_r, 2, 0)).max() < 1e-3 and np.abs(left - before_l).max() < 1e-3
+    assert not browser.errors()
+
+
+@needs_chromium
+@pytest.mark.timeout(180)
+def test_epipolar_curve_passes_through_the_true_match(tmp_path, picker, browser):
+    """Calibrated, distorting, toed-in rig: the curve of a left point passes within 0.1 px of its match."""
+    import cv2
+
+    d, calib = _calibrated_capture(tmp_path / "cal")
+    url = picker(d)
+    _open(browser, url)
+    K_l, K_r = np.array(calib["K_left"]), np.array(calib["K_right"])
+    R, t = np.array(calib["R"]), np.array(calib["t"])
+    for X in ([-30.0, 20.0, 600.0], [45.0, -35.0, 450.0], [5.0, 60.0, 900.0]):
+        X = np.array(X)
+        ul = cv2.projectPoints(X[None], np.zeros(3), np.zeros(3), K_l, np.array(calib["dist_left"]))[0].ravel()
+        ur = cv2.projectPoints((R @ X + t)[None], np.zeros(3), np.zeros(3), K_r, np.array(calib["dist_right"]))[0].ravel()
+        curve = np.array(browser.evaluate(f"picker.epipolarCurve('left', {ul[0]}, {ul[1]})"))
+        seg_a, seg_b = curve[:-1], curve[1:]
+        ab = seg_b - seg_a
+        s = np.clip(((ur - seg_a) * ab).sum(1) / np.maximum((ab ** 2).sum(1), 1e-12), 0, 1)
+        dist = np.linalg.norm(seg_a + s[:, None] * ab - ur, axis=1).min()
+        assert dist < 0.1, (X, dist)
+        back = np.array(browser.evaluate(f"picker.epipolarCurve('right', {ur[0]}, {ur[1]})"))
+        assert np.linalg.norm(back - ul, axis=1).min() < 1.0
+    # a parallel rig without distortion: the curve is the image row
+    url = picker(SAMPLE.parent / "capture")
+    _open(browser, url)
+    curve = np.array(browser.evaluate("picker.epipolarCurve('left', 300.25, 211.75)"))
+    assert np.abs(curve[:, 1] - 211.75).max() < 1e-6 and curve[:, 0].min() < 0 < 300 < curve[:, 0].max()
+    assert not browser.errors()

@@ -1,0 +1,162 @@
+"""Tests of pipelines/animate.py and pipelines/smooth_compare.py (end to end, small inputs)."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench import io
+from workbench.fit.alignment import Similarity
+
+PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"pipeline_{name}", PIPELINES / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture
+def recon_dir(tmp_path, template):
+    """A fake reconstruct output: deformed template in the camera, a texture, params.json."""
+    alpha = np.zeros(len(template.parameters))
+    alpha[:4] = [0.5, -0.4, 0.3, 0.6]
+    sim = Similarity(np.diag([1.0, -1, -1]), np.array([0.0, 0.0, 650.0]), 1.0)
+    d = tmp_path / "rec"
+    io.write_ply_mesh(d / "face.ply", sim.apply(template.deform(alpha)), template.faces)
+    i, j = np.mgrid[0:128, 0:128]
+    tex = np.stack([120 + 60 * np.sin(j / 9.0), 110 + 50 * np.cos(i / 11.0), np.full((128, 128), 90)], -1)
+    io.write_image_rgb(d / "face_texture.png", tex.astype(np.uint8))
+    io.write_json(d / "params.json", {"template": "full", "capture_dir": None,
+                                      "camera_from_template": sim.to_json()})
+    return d
+
+
+def test_animate_end_to_end(recon_dir, tmp_path, template):
+    animate = _load("animate")
+    out = tmp_path / "anim"
+    res = animate.run(recon_dir, out, steps=3, method="deformation", validate=shutil.which("node") is not None)
+    face_v, face_f = io.read_ply_mesh(recon_dir / "face.ply")
+    for name in ("neutral", "happy", "sad", "fear", "disgust", "anger", "surprise"):
+        v, f = io.read_ply_mesh(out / "emotions" / f"{name}.ply")
+        np.testing.assert_array_equal(f, face_f)
+        assert v.shape == face_v.shape
+    np.testing.assert_allclose(io.read_ply_mesh(out / "emotions" / "neutral.ply")[0], face_v, atol=1e-5)
+    for png in ("emotions_grid.png", "interpolation_strip.png"):
+        assert io.read_image_rgb(out / png).std() > 5
+    assert (out / "report.html").is_file()
+    info = json.loads((out / "animate.json").read_text())
+    assert info["transfer"] == "deformation" and "timings_s" in info
+    assert max(r["deformation_max_err_mm"] for r in info["comparison"]["on_template"]) < 1e-6
+    if res["gltf_validation"].get("ran"):
+        assert res["gltf_validation"]["errors_zero"], res["gltf_validation"]
+
+    # GLB round trip: our reader and Open3D as an independent one
+    from workbench.affect import gltf
+
+    g = gltf.read_glb(out / "avatar.glb")
+    assert g["vertices"].shape == (template.n_vertices, 3)
+    assert g["morph_target_names"] == ["happy", "sad", "fear", "disgust", "anger", "surprise"]
+    assert g["texture_png"] is not None and g["uvs"].shape == (template.n_vertices, 2)
+    assert g["vertices"][:, 1].max() > 0.05 and g["vertices"][152, 1] < -0.05   # upright: chin low
+    import open3d as o3d
+
+    m = o3d.io.read_triangle_mesh(str(out / "avatar.glb"))
+    assert len(m.vertices) == template.n_vertices and len(m.triangles) == len(template.faces)
+
+
+def test_animate_rejects_wrong_connectivity(recon_dir, paper_template):
+    io.write_ply_mesh(recon_dir / "face.ply", paper_template.vertices_mm, paper_template.faces)
+    animate = _load("animate")
+    with pytest.raises(ValueError, match="face.ply: expected 468 vertices"):
+        animate.run(recon_dir, recon_dir / "out")
+    assert animate.main([str(recon_dir), "--out", str(recon_dir / "out"), "--no-validate"]) == 1
+
+
+def test_animate_rejects_missing_params(tmp_path):
+    animate = _load("animate")
+    with pytest.raises(ValueError, match="params.json is missing"):
+        animate.run(tmp_path, tmp_path / "out")
+
+
+def test_subdivided_emotion_frames_share_connectivity(template):
+    from workbench.affect import library as affect
+    from workbench.surface import smoothing
+
+    lib = affect.load_library("full")
+    frames = [template.vertices_mm + lib.displacement_mm(n) for n in ("happy", "surprise")]
+    r = smoothing.subdivide(template.vertices_mm, template.faces, "loop", 1, uvs=template.uvs, frames=frames)
+    assert len(r.frames) == 2 and all(fr.shape == r.vertices.shape for fr in r.frames)
+    assert r.uvs.shape == (len(r.vertices), 2)
+
+
+def test_smooth_compare_bad_input(tmp_path, template):
+    sc = _load("smooth_compare")
+    good = tmp_path / "face.ply"
+    io.write_ply_mesh(good, template.vertices_mm, template.faces)
+    assert sc.main([str(good), "--out", str(tmp_path / "o"), "--methods", "loop,nonsense"]) == 2
+    quad = tmp_path / "quad.ply"
+    quad.write_text("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+                    "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                    "0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
+    with pytest.raises(ValueError, match="quad.ply: face 0 has 4 corners"):
+        sc.run(quad, tmp_path / "o", ["loop"], 1, None)
+    junk = tmp_path / "junk.ply"
+    junk.write_text("hello\n")
+    with pytest.raises(ValueError, match="junk.ply"):
+        sc.run(junk, tmp_path / "o", ["loop"], 1, None)
+    with pytest.raises(ValueError, match="missing.obj: mesh file is missing"):
+        sc.run(tmp_path / "missing.obj", tmp_path / "o", ["loop"], 1, None)
+
+
+def test_smooth_compare_smoke(tmp_path, template):
+    sc = _load("smooth_compare")
+    mesh = tmp_path / "face.ply"
+    io.write_ply_mesh(mesh, template.vertices_mm, template.faces)
+    res = sc.run(mesh, tmp_path / "o", ["butterfly", "taubin"], 1, None)
+    q = json.loads((tmp_path / "o" / "quality.json").read_text())
+    assert q["methods"]["butterfly"]["after.n_vertices"] == 1833 and res["uvs"] == "carried"
+    for png in ("shaded.png", "wireframe_closeup.png", "curvature.png", "distance.png", "hist_aspect.png",
+                "hist_dihedral.png"):
+        assert (tmp_path / "o" / png).is_file()
+    page = (tmp_path / "o" / "report.html").read_text()
+    assert "after." not in page and "468.0" not in page and "1833.0" not in page   # labels, integer counts
+    assert "<th>Hausdorff to input (mm)</th>" in page and "<th>dihedral mean (deg)</th>" in page
+    for text in (page, (tmp_path / "o" / "quality.json").read_text()):
+        assert str(tmp_path) not in text                                      # no machine paths
+
+
+def test_animate_bakes_from_a_capture_relative_to_the_moved_run(tmp_path, template, repo_root):
+    # a run folder and its capture, params.json naming the capture relative to the run; the
+    # pair is moved, and animate still finds the capture (and writes no absolute path)
+    sample = repo_root / "samples" / "sample_capture" / "capture"
+    base = tmp_path / "before_move"
+    shutil.copytree(sample, base / "capture")
+    rec = base / "rec"
+    sim = Similarity(np.diag([1.0, -1, -1]), np.array([0.0, 0.0, 600.0]), 1.0)
+    io.write_ply_mesh(rec / "face.ply", sim.apply(template.vertices_mm), template.faces)
+    io.write_json(rec / "params.json", {"template": "full", "capture_dir": "../capture",
+                                        "camera_from_template": sim.to_json()})
+    moved = tmp_path / "after_move"
+    shutil.move(str(base), str(moved))
+    animate = _load("animate")
+    out = moved / "anim"
+    res = animate.run(moved / "rec", out, steps=2, validate=False)
+    assert res["texture"]["source"] == "baked from ../capture/left.png"
+    assert res["reconstruct_dir"] == "../rec"
+    for name in ("animate.json", "report.html"):
+        assert str(tmp_path) not in (out / name).read_text()
+    # the capture gone: the error says what to pass
+    shutil.rmtree(moved / "capture")
+    with pytest.raises(ValueError, match="pass --capture CAPTURE_DIR"):
+        animate.run(moved / "rec", out, steps=2, validate=False)
+    assert animate.main([str(moved / "rec"), "--out", str(out), "--no-validate",
+                         "--capture", str(tmp_path / "nowhere")]) == 1

@@ -1,0 +1,51 @@
+"""Acquisition: stereo calibration from boards and the landmark picker.
+
+Public names are imported lazily from their modules (``import workbench.acquire`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # calibration
+    "BoardDetection": "calibration",
+    "BoardSpec": "calibration",
+    "CalibrationConfig": "calibration",
+    "CameraCalibration": "calibration",
+    "DistortionField": "calibration",
+    "StereoCalibration": "calibration",
+    "board_coverage": "calibration",
+    "calibrate_camera": "calibration",
+    "calibrate_rig": "calibration",
+    "calibrate_stereo": "calibration",
+    "canonical_grid_order": "calibration",
+    "detect_board": "calibration",
+    "distortion_field": "calibration",
+    "distortion_field_error": "calibration",
+    "field_uncertainty_px": "calibration",
+    "intrinsics_covariance": "calibration",
+    "mono_calib_json": "calibration",
+    "pair_detections": "calibration",
+    "rotation_angle_deg": "calibration",
+    "select_distortion_model": "calibration",
+    "stereo_calib_json": "calibration",
+    "suggest_board_size": "calibration",
+    "underfit_warning": "calibration",
+    "with_intrinsics": "calibration",
+    # landmark_picker
+    "PickerServer": "landmark_picker",
+    "PickerSession": "landmark_picker",
+    "epipolar_model": "landmark_picker",
+    "landmarks_json": "landmark_picker",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

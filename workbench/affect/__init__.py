@@ -1,0 +1,44 @@
+"""Affect synthesis (paper §3): the FACS action-unit library and emotion prototypes, their
+transfer to a fitted face, and glTF export with morph targets.
+
+Public names are imported lazily from their modules (``import workbench.affect`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # gltf
+    "glb_bytes": "gltf",
+    "parse_glb": "gltf",
+    "read_glb": "gltf",
+    "write_glb": "gltf",
+    # library
+    "ActionUnit": "library",
+    "EmotionLibrary": "library",
+    "blend": "library",
+    "build_library": "library",
+    "check_template_connectivity": "library",
+    "deformation_transfer": "library",
+    "emotion_frames": "library",
+    "interpolate": "library",
+    "library_from_json": "library",
+    "library_to_json": "library",
+    "load_library": "library",
+    "local_dimensions": "library",
+    "percentage_transfer": "library",
+    "region_dimensions": "library",
+    "rim_vertices": "library",
+    "transfer": "library",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,0 +1,46 @@
+"""Evaluation: ground truth readers, metrics, scan-to-mesh error and the benchmark.
+
+Public names are imported lazily from their modules (``import workbench.eval`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # benchmark
+    "BenchmarkConfig": "benchmark",
+    "SMOOTHING_VARIANTS": "benchmark",
+    "SubjectOutputs": "benchmark",
+    "SubjectResult": "benchmark",
+    "VARIANTS": "benchmark",
+    "bar_chart_png": "benchmark",
+    "iter_results": "benchmark",
+    "list_subjects": "benchmark",
+    "run_subject": "benchmark",
+    "strip_timings": "benchmark",
+    "summarize": "benchmark",
+    "worker_setup": "benchmark",
+    # evaluation
+    "GroundTruth": "evaluation",
+    "mask_iou": "evaluation",
+    "match_errors_px": "evaluation",
+    "read_ground_truth": "evaluation",
+    "stereo_metrics": "evaluation",
+    "surface_distance_mm": "evaluation",
+    "true_right_px": "evaluation",
+    # scan_eval
+    "align_scan_to_mesh": "scan_eval",
+    "read_gt_five_points": "scan_eval",
+    "scan_to_mesh": "scan_eval",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,0 +1,217 @@
+"""Stereo -> alignment -> correspondence -> fit: one capture to a fitted parametric face.
+
+The chain of the paper (§2.1-2.7). Reads only the capture (never ``gt/``). The result is in the
+left-camera frame (OpenCV axes), millimetres. Parallel and calibrated rigs are metric by their
+baseline, and so is a general rig whose calib.json gives ``baseline_mm`` (how far the camera
+moved). Otherwise the scale of a general rig is unknown and comes from a size prior: the
+subject's face is assumed to have adult-norm size, measured by two cues (the spread of the five
+key points and the width of the fitted surface); ``params.json`` ``scale_source`` names which.
+The paper's skin-box scale is still computed and reported (``box_scale_factor``), not used:
+a neck, hair or a skin-coloured board beside the face change the box.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench import log
+from workbench.fit.alignment import Similarity, box_scale, horn_similarity
+from workbench.fit.deformation import FitConfig, FitResult, fit_template
+from workbench.io import KEY_POINT_NAMES, Capture
+from workbench.stereo.two_view import SparseResult, StereoConfig, reconstruct_sparse, triangulate_raw
+from workbench.fit.template import Template, load_template
+from workbench.types import StageError
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    template: str = "full"             # "full" (468 vertices) or "paper" (186)
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    fit: FitConfig = field(default_factory=FitConfig)
+    max_landmark_depth_ratio: float = 3.0  # landmarks deeper than this x their median are wrong
+
+
+@dataclass(frozen=True, eq=False)
+class Reconstruction:
+    """A fitted face and everything measured on the way.
+
+    vertices_cam_mm : (n, 3) fitted mesh, left-camera frame, mm (template connectivity)
+    points_cam_mm   : (m, 3) the sparse corners in the same frame and unit
+    landmarks_cam_mm: (5, 3) triangulated key points (order io.KEY_POINT_NAMES)
+    """
+
+    template: Template
+    sparse: SparseResult
+    fit: FitResult
+    vertices_cam_mm: np.ndarray
+    points_cam_mm: np.ndarray
+    landmarks_cam_mm: np.ndarray
+    mm_per_stereo_unit: float
+    scale_source: str
+    alignment: dict
+    timings_s: dict
+
+
+def build_config(matcher: str = "relaxation", fit: str = "fine", template: str = "full",
+                 **fit_overrides) -> ReconstructConfig:
+    """A ReconstructConfig from the pipeline's choices (matcher, fit mode, template variant)."""
+    import dataclasses
+
+    base = StereoConfig()
+    stereo = dataclasses.replace(base, matching=dataclasses.replace(base.matching, method=matcher))
+    return ReconstructConfig(template=template, stereo=stereo, fit=FitConfig(mode=fit, **fit_overrides))
+
+
+def _outline(template: Template) -> np.ndarray:
+    """Boundary vertices of the template (its face oval)."""
+    e = np.sort(np.concatenate([template.faces[:, [0, 1]], template.faces[:, [1, 2]], template.faces[:, [2, 0]]]), 1)
+    u, c = np.unique(e, axis=0, return_counts=True)
+    return np.unique(u[c == 1])
+
+
+def align_template(template: Template, capture: Capture, sparse: SparseResult,
+                   config: ReconstructConfig) -> tuple[Similarity, np.ndarray, float, str, dict]:
+    """Horn similarity from the five landmarks (§2.5); the paper's skin-box scale is reported.
+
+    Returns (cam_from_template in mm, landmarks in mm, mm per stereo unit, scale source, report).
+    """
+    lm = triangulate_raw(sparse, capture.landmarks_left_px, capture.landmarks_right_px)
+    if not np.all(np.isfinite(lm)) or np.any(lm[:, 2] <= 0):
+        bad = [n for n, z in zip(KEY_POINT_NAMES, lm[:, 2]) if not (np.isfinite(z) and z > 0)]
+        raise StageError("alignment", f"landmarks {bad} triangulate behind the camera or at infinity "
+                         f"(Z = {np.round(lm[:, 2], 3).tolist()}); check landmarks.json left/right points")
+    z = lm[:, 2]
+    if z.max() > config.max_landmark_depth_ratio * np.median(z):
+        raise StageError("alignment", f"landmark depths {np.round(z, 3).tolist()} are inconsistent "
+                         "(one is far behind the others); check landmarks.json")
+    src = template.key_point_array(KEY_POINT_NAMES)
+    T = horn_similarity(src, lm)
+    if np.linalg.det(T.R) < 0.5:
+        raise StageError("alignment", "Horn alignment is degenerate (no proper rotation)")
+    centre = src.mean(0)
+    skin = getattr(sparse.skin_left, "working", sparse.skin_left)  # the box of the working image
+    f_box = box_scale(template.vertices_mm, T, sparse.geometry.K_left, skin.box_px, centre,
+                      outline=_outline(template))
+    residual = np.linalg.norm(T.apply(src) - lm, axis=1)
+    if sparse.metric:
+        mm_per_unit = 1.0
+        source = {"parallel": "calibrated baseline (parallel rig)", "calibrated": "calibrated baseline (calibrated rig)",
+                  "general": "baseline_mm of calib.json (general rig)"}[capture.calib.rig]
+    else:
+        # provisional: the five key points are assumed as far apart as the template's (adult
+        # norms); reconstruct() then refines the scale from the fitted face's width
+        mm_per_unit = 1.0 / T.scale
+        source = "size prior: key-point spread (general rig: stereo scale unknown)"
+    report = {
+        "horn_scale": T.scale,
+        "box_scale_factor": f_box,
+        "horn_scale_mm": T.scale * mm_per_unit,
+        "box_scale_mm": T.scale * f_box * mm_per_unit,
+        "scale_used": source,
+        "landmark_residual_mm": (residual * mm_per_unit).tolist(),
+    }
+    T_mm = Similarity(T.R, T.t * mm_per_unit, T.scale * mm_per_unit)
+    return T_mm, lm * mm_per_unit, mm_per_unit, source, report
+
+
+def reconstruct(capture: Capture, config: ReconstructConfig = ReconstructConfig()) -> Reconstruction:
+    """Run the whole chain on one capture; StageError names the stage that could not proceed."""
+    timings = {}
+    t0 = time.perf_counter()
+    template = load_template(config.template)
+    sparse = reconstruct_sparse(capture, config.stereo, template)
+    timings.update({f"stereo.{k}": v for k, v in sparse.timings_s.items()})
+    timings["stereo"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    T, lm_mm, mm_per_unit, source, report = align_template(template, capture, sparse, config)
+    timings["alignment"] = time.perf_counter() - t1
+    log.info("alignment: scale %.4f (%s), box factor %.3f", T.scale, source, report["box_scale_factor"])
+
+    pts_mm = sparse.points_cam * mm_per_unit
+    t2 = time.perf_counter()
+    fit = fit_template(template, pts_mm, T, config.fit, landmarks_cam=lm_mm)
+    if not sparse.metric:
+        c, cues = _size_prior_correction(template, fit)
+        report["scale_cues_mm_per_unit"] = {k: v * mm_per_unit for k, v in cues.items()}
+        fit, pts_mm, lm_mm = _rescaled(fit, c), pts_mm * c, lm_mm * c
+        mm_per_unit *= c
+        source = ("size prior: geometric mean of the key-point spread and the fitted face width "
+                  "(general rig without baseline_mm: stereo scale unknown; adult norms, ~4 % per SD)")
+        report["scale_used"] = source
+    timings["fit"] = time.perf_counter() - t2
+    timings["total"] = time.perf_counter() - t0
+    return Reconstruction(template, sparse, fit, fit.vertices_cam, pts_mm, lm_mm, mm_per_unit, source, report, timings)
+
+
+# full-template vertices at the two ends of the face width at eye level (MediaPipe canonical face)
+FACE_WIDTH_VERTICES = (234, 454)
+
+
+def _size_prior_correction(template: Template, fit: FitResult) -> tuple[float, dict]:
+    """Scale factor for a general-rig fit from the size prior, and the cues it combines.
+
+    Two cues of the face's size, each assuming adult norms (the template's size): the spread
+    of the five key points (the provisional scale, factor 1) and the width of the fitted
+    surface between :data:`FACE_WIDTH_VERTICES`. They err independently (expression moves the
+    mouth corners; the width rests on the fitted cheeks), so their geometric mean is used.
+    """
+    idx = [int(np.flatnonzero(template.full_index == i)[0]) for i in FACE_WIDTH_VERTICES]
+    w_prior = float(np.linalg.norm(template.vertices_mm[idx[0]] - template.vertices_mm[idx[1]]))
+    w_fit = float(np.linalg.norm(fit.vertices_cam[idx[0]] - fit.vertices_cam[idx[1]]))
+    width = w_prior / w_fit
+    c = float(np.sqrt(width))
+    return c, {"key_point_spread": 1.0, "face_width": width, "combined": c}
+
+
+def _rescaled(fit: FitResult, c: float) -> FitResult:
+    """The same fit with the camera frame scaled by ``c`` (template-frame shape unchanged)."""
+    import dataclasses
+
+    T = fit.cam_from_template
+    neutral = None if fit.vertices_neutral_cam is None else fit.vertices_neutral_cam * c
+    return dataclasses.replace(fit, vertices_cam=fit.vertices_cam * c, vertices_neutral_cam=neutral,
+                               cam_from_template=Similarity(T.R, T.t * c, T.scale * c))
+
+
+def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig, out_dir=None) -> dict:
+    """The ``params.json`` document of a reconstruction.
+
+    ``capture_dir`` names the capture folder relative to ``out_dir`` (the folder params.json goes
+    to; :func:`workbench.report.html.display_path`), so that no absolute path of this machine is
+    written and a moved pair of folders still resolves; without ``out_dir``, its folder name.
+    """
+    import dataclasses
+
+    from workbench.report.html import display_path
+
+    fit = rec.fit
+    last = fit.history[-1]
+    return {
+        "capture_dir": display_path(capture.path, out_dir) if out_dir is not None else capture.path.name,
+        "template": rec.template.variant,
+        "fit_mode": fit.mode,
+        "units": "mm",
+        "frame": "left camera (OpenCV: x right, y down, z forward)",
+        "alpha": {n: float(a) for n, a in zip(rec.template.parameter_names, fit.alpha)},
+        "alpha_clamped": list(fit.clamped),
+        "expression": dict(fit.expression),
+        "camera_from_template": fit.cam_from_template.to_json(),
+        "camera_from_template_initial": rec.alignment,
+        "scale_source": rec.scale_source,
+        "mm_per_stereo_unit": rec.mm_per_stereo_unit,
+        "stereo_metric": rec.sparse.metric,
+        "fine_offsets_mm": {"max": float(np.linalg.norm(fit.offsets_mm, axis=1).max()),
+                            "mean": float(np.linalg.norm(fit.offsets_mm, axis=1).mean())},
+        "correspondence": {"matched": int(len(fit.correspondence.vertex_indices)),
+                           "gated": int(fit.correspondence.n_gated),
+                           "template_vertices": rec.template.n_vertices,
+                           "sparse_points": int(len(rec.points_cam_mm))},
+        "residuals": {"rms_mm": last["rms_mm"], "rms_normal_mm": last["rms_normal_mm"],
+                      "iterations": len(fit.history), "history": list(fit.history)},
+        "stereo": {"stats": rec.sparse.stats, "check": rec.sparse.check,
+                   "geometry": rec.sparse.geometry.to_json()},
+        "config": dataclasses.asdict(config),
+    }

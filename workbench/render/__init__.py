@@ -1,0 +1,35 @@
+"""Offscreen images: one renderer (Open3D ray casting on the CPU).
+
+Public names are imported lazily from their modules (``import workbench.render`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # rendering
+    "RenderResult": "rendering",
+    "SurfaceHits": "rendering",
+    "ViewCamera": "rendering",
+    "calibrated_camera": "rendering",
+    "image_grid": "rendering",
+    "overlay_on_image": "rendering",
+    "render_mesh": "rendering",
+    "render_mesh_layers": "rendering",
+    "render_points": "rendering",
+    "sample_bilinear": "rendering",
+    "surface_depth": "rendering",
+    "view_camera": "rendering",
+    "visible_surface": "rendering",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,0 +1,1076 @@
+"""Headless renders of meshes and point clouds by ray casting (Open3D ``RaycastingScene``, CPU).
+
+Everything here takes numpy arrays and returns ``(h, w, 3) uint8`` RGB arrays; saving them is
+the pipelines' job (:mod:`workbench.io`). Nothing needs a display, a GPU, a child process or
+an environment variable: the mesh goes into Embree's BVH (:class:`workbench.surface.closest.MeshScene`),
+one ray per pixel is cast through the OpenCV pinhole model, and the hits (triangle id and
+barycentrics) are shaded in numpy. The same input gives the same bytes on every run.
+
+Frames
+------
+Meshes arrive in one of two frames, chosen with ``frame=``:
+
+- ``"template"``: x = subject's left, y up, z toward the viewer, millimetres;
+- ``"camera"``: OpenCV camera frame, x right, y down, z forward, millimetres. For the standard
+  views it is turned into the template's axes by a half turn about x, ``(x, -y, -z)``: a face
+  looking at the camera then looks at the front view's camera too.
+
+Views
+-----
+``"front"``, ``"left30"``, ``"right30"`` and ``"profile"`` look at the centre of the mesh's
+bounding box from :data:`VIEW_YAW_DEG` degrees of yaw about the template's y axis; positive yaw
+moves the camera toward the subject's left (+x), so ``"left30"`` and ``"profile"`` show the
+subject's left cheek. Framing is fixed: a vertical field of view of :data:`VERTICAL_FOV_DEG`
+that spans :data:`REFERENCE_SIZE_MM` at the look-at point whatever the mesh, so renders of
+different runs compare pixel for pixel.
+
+``"camera"`` renders through a calibrated camera ``camera=dict(K=..., width=..., height=...)``,
+optionally with OpenCV lens distortion ``dist`` ([k1, k2, p1, p2, k3]): a mesh vertex at ``X``
+in that camera's frame lands where ``cv2.projectPoints`` puts it (without distortion
+``u = fx X/Z + cx``), so a render overlays the raw photo.
+
+Pixels and rays
+---------------
+Integer pixel coordinates are pixel centres (OpenCV). The ray of pixel ``(u, v)`` is
+``K^-1 (u, v, 1)`` in the camera frame (through ``cv2.undistortPoints`` when there is
+distortion), scaled to ``z = 1`` so that the hit distance is the depth Z. Rays are cast only
+inside the mesh's projected bounding box (plus the points' discs). (Open3D's own
+``create_rays_pinhole`` puts the rays half a pixel off this convention, so it is not used.)
+
+Anti-aliasing
+-------------
+Adaptive supersampling: after the pixel-centre pass, every pixel that has a silhouette or a
+depth step (more than :data:`DEPTH_STEP_REL` of the depth) to a 4-neighbour is cast again with
+``supersample x supersample`` rays on a regular sub-pixel grid and its samples are averaged
+(background included). Interior pixels need no more rays: vertex-colour and Lambert shading
+vary smoothly, the wireframe lines and point discs carry an analytic coverage. Textures are
+sampled bilinearly at the exact (perspective-correct, from the ray's own barycentrics) UV;
+when the texture is denser than the screen (median over the drawn triangles of
+sqrt(texel area / pixel area) above 1.25) it is first reduced once, whole, by that factor with
+``cv2.INTER_AREA`` -- one level for the image, so there are no mip-level seams.
+
+Shading
+-------
+albedo x (:data:`AMBIENT_WEIGHT` + :data:`SUN_WEIGHT` max(0, n . l)), with the sun fixed
+relative to the camera (from the viewer's upper left, :data:`LIGHT_DIR_CAM`) and each normal
+turned toward the eye, since both sides of a surface are drawn. ``shading="smooth"``
+interpolates area-weighted vertex normals, ``"flat"`` uses each triangle's own normal (facets
+show, as geometry comparisons want), ``"unlit"`` shows the albedo itself. Colours are written
+as given (no tone mapping or gamma): a white surface facing the light shows exactly 255.
+Options: a wireframe overlay of the visible triangle edges (``wireframe=True``: the
+screen-space distance to the hit triangle's edges, as in Baerentzen et al., "Single-pass
+wireframe rendering", SIGGRAPH 2006 sketches), silhouette outlines (``silhouette=True``),
+and point clouds drawn as depth-tested discs of ``point_size_px`` diameter.
+
+Speed (``pipelines/bench_render.py``; loaded 2-core Xeon, one thread, the 468-vertex template,
+textured or not): 0.07-0.08 s at 640x480, 0.33 s at 1280x960 (Filament took 0.38-0.41 s and
+0.67-0.72 s, plus stalls); 200 renders between idle and busy 0.2 s gaps: median 0.077 s, slowest
+0.12 s, no stall.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench import _checks
+
+VIEWS = ("front", "left30", "right30", "profile", "camera")
+VIEW_YAW_DEG = {"front": 0.0, "left30": 30.0, "right30": -30.0, "profile": 90.0}
+FRAMES = ("template", "camera")
+SHADINGS = ("smooth", "flat", "unlit")
+REFERENCE_SIZE_MM = 220.0  # spans the vertical field at the look-at point; a face is ~190 mm tall
+VERTICAL_FOV_DEG = 30.0  # narrow enough for little perspective distortion at ~410 mm
+DEFAULT_SIZE_PX = (640, 480)
+DEFAULT_MESH_RGB = (0.78, 0.76, 0.74)  # light neutral grey: shading reads well, not skin-like
+DEFAULT_POINT_RGB = (0.10, 0.25, 0.75)
+DEFAULT_LINE_RGB = (0.15, 0.17, 0.22)
+LIGHT_DIR_CAM = (0.45, 0.55, 1.0)  # direction of travel in OpenCV camera axes: from upper left
+# a white surface facing the light shows SUN_WEIGHT + AMBIENT_WEIGHT = 1: albedo unchanged there
+SUN_WEIGHT = 0.7
+AMBIENT_WEIGHT = 0.3
+SUPERSAMPLE = 3  # 3 x 3 rays in a pixel on a silhouette or depth step: 1/9 coverage steps
+# a depth step between neighbouring pixels larger than this fraction of the depth is an edge to
+# anti-alias (2 %: 8 mm at 410 mm; a smooth surface steps that much only beyond ~87 deg)
+DEPTH_STEP_REL = 0.02
+POINT_DEPTH_TOLERANCE_MM = 1.0  # a point this far behind the surface still shows (on-surface points)
+TEXTURE_REDUCE_ABOVE = 1.25  # texels per pixel (linear) above which the texture is reduced first
+
+# (x, y, z) camera -> (x, -y, -z): turns the OpenCV camera frame into the template's axes.
+_TEMPLATE_FROM_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class ViewCamera:
+    """A pinhole camera in OpenCV convention, as used for one render.
+
+    K              : (3, 3) float64, pixels; integer pixel coordinates are pixel centres
+    cam_from_world : (4, 4) float64, world (render) frame -> OpenCV camera frame, mm
+    width, height  : image size, pixels
+    dist           : (5,) float64, OpenCV [k1, k2, p1, p2, k3]; zeros = no distortion
+    """
+
+    K: np.ndarray
+    cam_from_world: np.ndarray
+    width: int
+    height: int
+    dist: np.ndarray = None
+
+    def __post_init__(self):
+        _checks.set_readonly(self, "K", shape=(3, 3))
+        _checks.set_readonly(self, "cam_from_world", shape=(4, 4))
+        if self.dist is None:
+            object.__setattr__(self, "dist", np.zeros(5))
+        _checks.set_readonly(self, "dist", shape=(5,))
+
+    @property
+    def distorted(self) -> bool:
+        return bool(np.any(self.dist != 0))
+
+    @property
+    def eye(self) -> np.ndarray:
+        """(3,) camera centre in the world frame, mm."""
+        R, t = self.cam_from_world[:3, :3], self.cam_from_world[:3, 3]
+        return -R.T @ t
+
+    def to_cam(self, points_world_mm: np.ndarray) -> np.ndarray:
+        """``(n, 3)`` world points -> ``(n, 3)`` camera frame, mm."""
+        return points_world_mm @ self.cam_from_world[:3, :3].T + self.cam_from_world[:3, 3]
+
+    def project(self, points_world_mm: np.ndarray) -> np.ndarray:
+        """Project ``(n, 3)`` world points (mm) to ``(n, 2)`` OpenCV pixel coordinates."""
+        p = _checks.as_array(points_world_mm, "points_world_mm", (-1, 3))
+        return _project_cam(self.to_cam(p), self.K, self.dist if self.distorted else None)
+
+    def rays(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
+        """``(k, 3)`` world-frame directions of the rays through pixels ``(u, v)``, each
+        scaled so that its camera-frame z is 1 (the ray parameter of a hit is its depth Z)."""
+        xn, yn = self._normalised(u_px, v_px)
+        R = self.cam_from_world[:3, :3]
+        # R^T (xn, yn, 1), written out: a (k, 3) @ (3, 3) product is slower on threaded BLAS
+        return xn[:, None] * R[0] + yn[:, None] * R[1] + R[2]
+
+    def _normalised(self, u_px, v_px) -> tuple[np.ndarray, np.ndarray]:
+        u = np.asarray(u_px, np.float64).ravel()
+        v = np.asarray(v_px, np.float64).ravel()
+        if self.distorted:
+            import cv2
+
+            pts = np.stack([u, v], 1).reshape(-1, 1, 2)
+            # iterate to convergence (the default 5 iterations leave ~0.1 px near the corners)
+            n = cv2.undistortPoints(pts, self.K, self.dist, None, np.eye(3), np.eye(3),
+                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12))
+            n = n.reshape(-1, 2)
+            return n[:, 0], n[:, 1]
+        K = self.K
+        yn = (v - K[1, 2]) / K[1, 1]
+        xn = (u - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        return xn, yn
+
+
+def _project_cam(p_cam: np.ndarray, K: np.ndarray, dist) -> np.ndarray:
+    """(n, 3) camera-frame points -> (n, 2) pixels (OpenCV; cv2.projectPoints with distortion)."""
+    if dist is None or not np.any(dist):
+        uvw = p_cam @ K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return uvw[:, :2] / uvw[:, 2:3]
+    import cv2
+
+    out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
+                               np.zeros(3), K, np.asarray(dist, np.float64))
+    return out.reshape(-1, 2)
+
+
+@dataclass(frozen=True, eq=False)
+class RenderResult:
+    """One render with the layers it was made from.
+
+    rgb           : (h, w, 3) uint8
+    coverage_mask : (h, w) bool, the pixel-centre ray hit the mesh or a point disc covers it
+    depth_mm      : (h, w) float32, distance along the optical axis at the pixel centre, inf on
+                    background
+    camera        : the :class:`ViewCamera` used (world frame = the template's axes for the
+                    standard views, the given camera's frame for ``view="camera"``)
+    triangle_ids  : (h, w) int64, mesh triangle hit by the pixel-centre ray, -1 elsewhere
+    normals_cam   : (h, w, 3) float32, unit shading normal there in the camera frame, turned
+                    toward the camera; 0 elsewhere
+    """
+
+    rgb: np.ndarray
+    coverage_mask: np.ndarray
+    depth_mm: np.ndarray
+    camera: ViewCamera
+    triangle_ids: np.ndarray = None
+    normals_cam: np.ndarray = None
+
+
+# --------------------------------------------------------------------------- cameras
+
+
+def view_camera(
+    view: str,
+    center_mm,
+    width: int = DEFAULT_SIZE_PX[0],
+    height: int = DEFAULT_SIZE_PX[1],
+) -> ViewCamera:
+    """Return the fixed camera of a standard view, looking at ``center_mm``.
+
+    Parameters
+    ----------
+    view : {"front", "left30", "right30", "profile"}
+    center_mm : (3,) float
+        Look-at point in the template's axes, mm.
+    width, height : int
+        Image size, pixels.
+
+    Returns
+    -------
+    ViewCamera
+        World frame = the template's axes (x = subject's left, y up, z toward the viewer).
+
+    Examples
+    --------
+    >>> cam = view_camera("front", [0.0, 0.0, 0.0], 640, 480)
+    >>> cam.project(np.zeros((1, 3))).round(1).tolist()
+    [[319.5, 239.5]]
+    """
+    _checks.check_choice(view, "view", VIEW_YAW_DEG)
+    width, height = _check_size(width, height)
+    c = _checks.as_array(center_mm, "center_mm", (3,))
+    half = math.tan(math.radians(VERTICAL_FOV_DEG) / 2)
+    f_px = (height / 2) / half
+    distance_mm = (REFERENCE_SIZE_MM / 2) / half
+    yaw = math.radians(VIEW_YAW_DEG[view])
+    eye = c + distance_mm * np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+    z_cam = (c - eye) / distance_mm  # optical axis
+    x_cam = np.cross(z_cam, [0.0, 1.0, 0.0])  # image right
+    x_cam /= np.linalg.norm(x_cam)
+    y_cam = np.cross(z_cam, x_cam)  # image down
+    cam_from_world = np.eye(4)
+    cam_from_world[:3, :3] = np.stack([x_cam, y_cam, z_cam])
+    cam_from_world[:3, 3] = -cam_from_world[:3, :3] @ eye
+    K = np.array([[f_px, 0, (width - 1) / 2], [0, f_px, (height - 1) / 2], [0, 0, 1]])
+    return ViewCamera(K, cam_from_world, width, height)
+
+
+def calibrated_camera(camera: dict, width=None, height=None) -> ViewCamera:
+    """The :class:`ViewCamera` of a ``camera`` dict (``K``, ``width``, ``height``, optional
+    ``cam_from_mesh`` (4, 4) and ``dist`` (5,)); ValueError naming what is wrong."""
+    if not isinstance(camera, dict):
+        raise ValueError(f"camera must be a dict with K, width, height for view='camera'; got {type(camera).__name__}")
+    missing = {"K", "width", "height"} - set(camera)
+    if missing:
+        raise ValueError(f"camera is missing keys {sorted(missing)}; got keys {sorted(camera)}")
+    cw, ch = _check_size(camera["width"], camera["height"])
+    if (width is not None and width != cw) or (height is not None and height != ch):
+        raise ValueError(f"width, height must be omitted or equal the camera's {cw}x{ch} for view='camera'; got {width}x{height}")
+    K = _checks.as_array(camera["K"], "camera['K']", (3, 3))
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[0, 1]) > 1e-9 or np.any(K[2] != [0, 0, 1]):
+        raise ValueError(f"camera['K'] must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0; got {K.tolist()}")
+    cam_from_mesh = _checks.as_array(camera.get("cam_from_mesh", np.eye(4)), "camera['cam_from_mesh']", (4, 4))
+    dist = camera.get("dist")
+    dist = np.zeros(5) if dist is None else _checks.as_array(np.ravel(dist), "camera['dist']", (5,))
+    return ViewCamera(K, cam_from_mesh, cw, ch, dist)
+
+
+def _check_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    v = _checks.as_array(vertices, "vertices", (-1, 3))
+    f = _checks.as_array(faces, "faces", (-1, 3), np.int64)
+    if len(v) == 0 or len(f) == 0:
+        raise ValueError(f"vertices and faces must be non-empty; got {len(v)} vertices, {len(f)} faces")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"faces must index vertices in [0, {len(v) - 1}]; got range [{f.min()}, {f.max()}]")
+    return v, f
+
+
+def _check_size(width, height) -> tuple[int, int]:
+    w, h = int(width), int(height)
+    if w != width or h != height or not (1 <= w <= 8192 and 1 <= h <= 8192):
+        raise ValueError(f"width, height must be integers in [1, 8192]; got {width}, {height}")
+    return w, h
+
+
+# --------------------------------------------------------------------------- what a camera sees
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceHits:
+    """The mesh surface seen through every pixel centre of a camera (no shading).
+
+    depth_mm     : (h, w) float64, Z of the first hit in the camera frame, inf where none
+    triangle_ids : (h, w) int64, -1 where none
+    barycentric  : (h, w, 3) float64, of the hit point in its triangle (0 where none)
+    camera       : ViewCamera
+    """
+
+    depth_mm: np.ndarray
+    triangle_ids: np.ndarray
+    barycentric: np.ndarray
+    camera: ViewCamera
+
+
+def visible_surface(vertices, faces, camera: ViewCamera, scene=None) -> SurfaceHits:
+    """Cast one ray per pixel centre of ``camera`` at a mesh (only inside its projected box).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, mm, the camera's world frame
+    faces : (m, 3) int, 0-based
+    camera : ViewCamera (:func:`view_camera`, :func:`calibrated_camera`)
+    scene : workbench.surface.closest.MeshScene, optional, of the same mesh (built here if omitted)
+
+    Returns
+    -------
+    SurfaceHits
+
+    Examples
+    --------
+    >>> cam = calibrated_camera(dict(K=[[100.0, 0, 1.5], [0, 100, 1.5], [0, 0, 1]], width=4, height=4))
+    >>> v = np.array([[-0.2, 0.1, 10], [0.2, 0.1, 10], [0, -0.3, 10]])  # u: -0.5, 3.5, 1.5; v: 2.5, 2.5, -1.5
+    >>> hits = visible_surface(v, [[0, 1, 2]], cam)
+    >>> hits.depth_mm[1:3, 1].tolist(), (hits.triangle_ids == 0).astype(int).tolist()
+    ([10.0, 10.0], [[0, 1, 1, 0], [0, 1, 1, 0], [1, 1, 1, 1], [0, 0, 0, 0]])
+    """
+    from workbench.surface.closest import MeshScene
+
+    v, f = _check_mesh(vertices, faces)
+    sc = MeshScene(v, f) if scene is None else scene
+    W, H = camera.width, camera.height
+    depth = np.full(H * W, np.inf)
+    tri = np.full(H * W, -1, np.int64)
+    bary = np.zeros((H * W, 3))
+    box = _projected_box(camera, v[np.unique(f)])
+    if box is not None:
+        x0, y0, x1, y1 = box
+        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+        u, vv = xs.ravel().astype(np.float64), ys.ravel().astype(np.float64)
+        dirs = camera.rays(u, vv)
+        hits = sc.cast(camera.eye, dirs, exact=False)   # float32 weights, depth exact below
+        pix = ys.ravel() * W + xs.ravel()
+        depth[pix] = sc.plane_t(hits, camera.eye, dirs)
+        tri[pix] = hits.face_ids
+        bary[pix] = hits.barycentric
+    return SurfaceHits(depth.reshape(H, W), tri.reshape(H, W), bary.reshape(H, W, 3), camera)
+
+
+def surface_depth(vertices, faces, camera: ViewCamera, scene=None) -> np.ndarray:
+    """(h, w) float64 depth Z of the first hit through each pixel centre, inf where none: the
+    depth layer of :func:`visible_surface` alone (no triangle ids or weights to fill)."""
+    from workbench.surface.closest import MeshScene
+
+    v, f = _check_mesh(vertices, faces)
+    sc = MeshScene(v, f) if scene is None else scene
+    depth = np.full((camera.height, camera.width), np.inf)
+    box = _projected_box(camera, v[np.unique(f)])
+    if box is not None:
+        x0, y0, x1, y1 = box
+        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+        dirs = camera.rays(xs.ravel().astype(np.float64), ys.ravel().astype(np.float64))
+        hits = sc.cast(camera.eye, dirs, exact=False)
+        depth[y0:y1 + 1, x0:x1 + 1] = sc.plane_t(hits, camera.eye, dirs).reshape(ys.shape)
+    return depth
+
+
+def _projected_box(camera: ViewCamera, points_world: np.ndarray, margin_px: float = 1.0):
+    """Pixel box (x0, y0, x1, y1), inclusive, holding the projection of the points, or None if
+    it misses the image; the whole image when a point is at or behind the camera plane."""
+    W, H = camera.width, camera.height
+    if len(points_world) == 0:
+        return None
+    pc = camera.to_cam(points_world)
+    if np.any(pc[:, 2] <= 1e-6 * max(1.0, float(np.abs(pc).max()))):
+        return 0, 0, W - 1, H - 1
+    ideal = _project_cam(pc, camera.K, None)
+    if camera.distorted:
+        # lens polynomials fold back far outside the field: trust them only near the image
+        lo, hi = ideal.min(0), ideal.max(0)
+        if lo[0] < -0.1 * W or lo[1] < -0.1 * H or hi[0] > 1.1 * W or hi[1] > 1.1 * H:
+            return 0, 0, W - 1, H - 1
+        p = _project_cam(pc, camera.K, camera.dist)
+    else:
+        p = ideal
+    lo = np.floor(p.min(0) - margin_px).astype(np.int64)
+    hi = np.ceil(p.max(0) + margin_px).astype(np.int64)
+    x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+    x1, y1 = min(int(hi[0]), W - 1), min(int(hi[1]), H - 1)
+    if x0 > x1 or y0 > y1:
+        return None
+    return x0, y0, x1, y1
+
+
+# --------------------------------------------------------------------------- shading
+
+
+def _colors01(colors, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(colors)
+    if arr.ndim == 1:
+        arr = np.broadcast_to(arr, (n, arr.shape[0]))
+    if np.issubdtype(arr.dtype, np.integer):
+        out = _checks.as_array(arr, name, (n, 3), np.float64) / 255.0
+    else:
+        out = _checks.as_array(arr, name, (n, 3), np.float64)
+        if out.size and (out.min() < 0 or out.max() > 1):
+            raise ValueError(f"{name} as floats must lie in [0, 1]; got range [{out.min():.3g}, {out.max():.3g}]")
+    return out
+
+
+def _resolve_frame(frame, view) -> str:
+    if frame is None:
+        return "camera" if view == "camera" else "template"
+    _checks.check_choice(frame, "frame", FRAMES)
+    if view == "camera" and frame != "camera":
+        raise ValueError(f"view='camera' needs the mesh in the camera's frame (frame='camera'); got frame={frame!r}")
+    return frame
+
+
+def _interp(bary: np.ndarray, corners: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(q, c) = sum_j bary[:, j] table[corners[:, j]]: per-vertex values at hit points
+    (``np.take`` rows: several times faster than fancy indexing on (q, 3) gathers)."""
+    out = np.take(table, corners[:, 0], axis=0) * bary[:, 0:1]
+    for j in (1, 2):
+        g = np.take(table, corners[:, j], axis=0)
+        g *= bary[:, j:j + 1]
+        out += g
+    return out
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(n, 3) unit area-weighted vertex normals (zero for unused vertices)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    fn = np.cross(b - a, c - a)  # (m, 3), |fn| = twice the area
+    vn = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
+
+
+class _MeshShader:
+    """Everything needed to shade ray hits on one mesh for one camera."""
+
+    def __init__(self, v, f, cam: ViewCamera, colors01, uvs, texture, shading, wireframe, line_rgb,
+                 line_width_px):
+        from workbench.surface.closest import MeshScene
+
+        self.v, self.f, self.cam = v, f, cam
+        self.scene = MeshScene(v, f)
+        self.eye = cam.eye
+        a, b, c = (v[f[:, k]] for k in range(3))
+        fn = np.cross(b - a, c - a)
+        self.face_n = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)  # (m, 3)
+        self.vert_n = _vertex_normals(v, f) if shading == "smooth" else None
+        self.shading = shading
+        R = cam.cam_from_world[:3, :3]
+        lw = -(R.T @ np.asarray(LIGHT_DIR_CAM, float))
+        self.to_light = lw / np.linalg.norm(lw)                          # (3,) world
+        self.colors = colors01                                            # (n, 3) in [0, 1]
+        self.uvs, self.texture = uvs, texture                             # texture float32 (H, W, 3) 0..1
+        self.line = None
+        if wireframe:
+            pc = cam.to_cam(v)
+            ideal = _project_cam(pc, cam.K, None)                         # (n, 2) undistorted pixels
+            ok = (pc[f, 2] > 0).all(1)                                     # (m,) triangles in front
+            self.line = (ideal, ok, np.asarray(line_rgb, float), float(line_width_px))
+
+    def reduce_texture(self, tri_hit: np.ndarray) -> None:
+        """Pre-reduce the texture once if it is denser than the screen (module docstring)."""
+        if self.texture is None or len(tri_hit) == 0:
+            return
+        import cv2
+
+        th, tw = self.texture.shape[:2]
+        count = np.bincount(tri_hit, minlength=len(self.f))              # (m,) pixels per triangle
+        drawn = np.flatnonzero(count)
+        fu = self.f[drawn]
+        uv = self.uvs[fu] * [tw, th]                                     # (d, 3, 2) texels
+        px = _project_cam(self.cam.to_cam(self.v[fu.ravel()]), self.cam.K, None).reshape(-1, 3, 2)
+
+        def area(p):
+            return 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+                                - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+
+        a_px = area(px)
+        ok = a_px > 1e-9
+        if not ok.any():
+            return
+        ratio = np.sqrt(area(uv)[ok] / a_px[ok])                         # texels per pixel, linear
+        order = np.argsort(ratio, kind="stable")
+        w = np.cumsum(count[drawn][ok][order])
+        median = float(ratio[order][np.searchsorted(w, 0.5 * w[-1])])    # over drawn pixels
+        if median > TEXTURE_REDUCE_ABOVE:
+            size = (max(1, int(round(tw / median))), max(1, int(round(th / median))))
+            # average only texels on (or within a texel of) the UV triangles, so that a gutter
+            # of another colour does not bleed into the charts' borders
+            chart = np.zeros((th, tw), np.uint8)
+            pts = np.rint(self.uvs[self.f] * [tw, th] * 16 - 8).astype(np.int32)   # 4 fraction bits
+            for tri_uv in pts:   # one by one: several contours in one call leave their overlaps empty
+                cv2.fillConvexPoly(chart, tri_uv, 1, lineType=cv2.LINE_8, shift=4)
+            chart = cv2.dilate(chart, np.ones((3, 3), np.uint8)).astype(np.float32)
+            num = cv2.resize(self.texture * chart[:, :, None], size, interpolation=cv2.INTER_AREA)
+            den = cv2.resize(chart, size, interpolation=cv2.INTER_AREA)[:, :, None]
+            plain = cv2.resize(self.texture, size, interpolation=cv2.INTER_AREA)
+            self.texture = np.where(den > 1e-6, num / np.maximum(den, 1e-6), plain).astype(np.float32)
+
+    def shade(self, hits, dirs: np.ndarray, ideal_uv: np.ndarray):
+        """(k,) hits of rays ``dirs`` (k, 3) through ideal pixels (k, 2) -> (rgb (k, 3) in
+        [0, 1], normals (k, 3) world, turned toward the eye)."""
+        k = len(hits.t)
+        rgb = np.zeros((k, 3))
+        nrm = np.zeros((k, 3))
+        m = hits.hit
+        if not m.any():
+            return rgb, nrm
+        tri = hits.face_ids[m]
+        bary = hits.barycentric[m]                                       # (q, 3)
+        fv = np.take(self.f, tri, axis=0)                                # (q, 3)
+        fn = np.take(self.face_n, tri, axis=0)
+        # the eye sees the side its ray arrives from: flip normals that point along the ray
+        side = np.where(np.einsum("qc,qc->q", fn, dirs[m]) > 0, -1.0, 1.0)[:, None]
+        if self.vert_n is not None:
+            n = _interp(bary, fv, self.vert_n)
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+            n *= side
+        else:
+            n = fn * side
+        nrm[m] = n
+        if self.texture is not None:
+            th, tw = self.texture.shape[:2]
+            uv = _interp(bary, fv, self.uvs) * [tw, th] - 0.5            # texel coordinates
+            albedo = sample_bilinear(self.texture, uv).astype(np.float64)
+            if self.colors is not None:
+                albedo *= _interp(bary, fv, self.colors)
+        else:
+            albedo = _interp(bary, fv, self.colors)
+        if self.shading == "unlit":
+            col = albedo
+        else:
+            lam = np.clip(np.einsum("qc,c->q", n, self.to_light), 0.0, None)
+            col = albedo * np.clip(AMBIENT_WEIGHT + SUN_WEIGHT * lam, 0.0, 1.0)[:, None]
+        if self.line is not None:
+            ideal, ok, line_rgb, width = self.line
+            p = np.take(ideal, fv, axis=0)                               # (q, 3, 2)
+            q = ideal_uv[m]                                              # (q, 2)
+            d = np.full(len(q), np.inf)
+            for i in range(3):
+                a, b = p[:, i], p[:, (i + 1) % 3]
+                e = b - a
+                L = np.linalg.norm(e, axis=1)
+                cr = np.abs(e[:, 0] * (q[:, 1] - a[:, 1]) - e[:, 1] * (q[:, 0] - a[:, 0]))
+                d = np.minimum(d, np.where(L > 1e-9, cr / np.maximum(L, 1e-300), np.inf))
+            cover = np.clip(0.5 * width + 0.5 - d, 0.0, 1.0) * np.take(ok, tri)
+            col = col * (1 - cover[:, None]) + line_rgb * cover[:, None]
+        rgb[m] = col
+        return rgb, nrm
+
+
+def _edge_pixels(hit: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(h, w) masks: pixels with a silhouette or depth step to a 4-neighbour (both sides), and
+    the near side only (drawn as the silhouette line)."""
+    edge = np.zeros(hit.shape, bool)
+    near = np.zeros(hit.shape, bool)
+    z = np.where(hit, depth, np.inf)
+    for axis in (0, 1):
+        a = [slice(None)] * 2
+        b = [slice(None)] * 2
+        a[axis], b[axis] = slice(None, -1), slice(1, None)
+        ha, hb, za, zb = hit[tuple(a)], hit[tuple(b)], z[tuple(a)], z[tuple(b)]
+        with np.errstate(invalid="ignore"):
+            step = np.abs(za - zb) > DEPTH_STEP_REL * np.minimum(za, zb)
+        jump = (ha != hb) | (ha & hb & step)
+        edge[tuple(a)] |= jump
+        edge[tuple(b)] |= jump
+        near[tuple(a)] |= jump & (za < zb)
+        near[tuple(b)] |= jump & (zb < za)
+    return edge, near
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+def _render(
+    vertices,
+    faces,
+    *,
+    vertex_colors=None,
+    uvs=None,
+    texture=None,
+    point_cloud=None,
+    point_colors=None,
+    point_size_px: float = 3.0,
+    view: str = "front",
+    frame: str | None = None,
+    camera=None,
+    width=None,
+    height=None,
+    background=(1.0, 1.0, 1.0),
+    shading: str = "smooth",
+    wireframe: bool = False,
+    silhouette: bool = False,
+    line_rgb=DEFAULT_LINE_RGB,
+    line_width_px: float = 1.0,
+    supersample: int = SUPERSAMPLE,
+) -> RenderResult:
+    _checks.check_choice(view, "view", VIEWS)
+    _checks.check_choice(shading, "shading", SHADINGS)
+    frame = _resolve_frame(frame, view)
+    bg = _checks.as_array(background, "background", (3,))
+    if bg.min() < 0 or bg.max() > 1:
+        raise ValueError(f"background must be RGB in [0, 1]; got {bg.tolist()}")
+    line = _colors01(line_rgb, 1, "line_rgb")[0]
+    if int(supersample) != supersample or not 1 <= supersample <= 16:
+        raise ValueError(f"supersample must be an integer in [1, 16]; got {supersample}")
+    if not line_width_px > 0:
+        raise ValueError(f"line_width_px must be > 0; got {line_width_px}")
+    if not point_size_px > 0:
+        raise ValueError(f"point_size_px must be > 0; got {point_size_px}")
+
+    parts = []  # vertices / points, in the caller's frame
+    v = f = None
+    if vertices is not None:
+        v, f = _check_mesh(vertices, faces)
+        parts.append(v)  # framing from all vertices, as callers that build the same camera do
+    pts = None
+    if point_cloud is not None:
+        pts = _checks.as_array(point_cloud, "point_cloud", (-1, 3))
+        if len(pts) == 0:
+            raise ValueError("point_cloud must hold at least one point; got 0")
+        parts.append(pts)
+    elif point_colors is not None:
+        raise ValueError("point_colors given without point_cloud")
+    if not parts:
+        raise ValueError("nothing to render: vertices and point_cloud are both None")
+
+    if view == "camera":
+        cam = calibrated_camera(camera, width, height)
+        to_world = np.eye(3)
+    else:
+        if camera is not None:
+            raise ValueError(f"camera is only used with view='camera'; got view={view!r}")
+        w, h = DEFAULT_SIZE_PX if width is None and height is None else (width, height)
+        to_world = _TEMPLATE_FROM_CAMERA if frame == "camera" else np.eye(3)
+        allpts = np.concatenate(parts) @ to_world.T
+        center = (allpts.min(0) + allpts.max(0)) / 2
+        cam = view_camera(view, center, w, h)
+    W, H = cam.width, cam.height
+
+    rgb = np.empty((H, W, 3), np.float32)                            # in [0, 1]
+    rgb[:] = bg
+    depth = np.full((H, W), np.inf)
+    tri_img = np.full((H, W), -1, np.int64)
+    nrm_img = np.zeros((H, W, 3), np.float32)
+    if v is not None:
+        vw = v @ to_world.T
+        colors = None
+        tex = None
+        uv = None
+        if texture is not None or uvs is not None:
+            if texture is None or uvs is None:
+                raise ValueError("uvs and texture must be given together; got only " + ("uvs" if texture is None else "texture"))
+            uv = _checks.as_array(uvs, "uvs", (len(v), 2))
+            t8 = np.asarray(texture)
+            if t8.dtype != np.uint8 or t8.ndim != 3 or t8.shape[2] != 3:
+                raise ValueError(f"texture must be (H, W, 3) uint8 RGB; got shape {t8.shape}, dtype {t8.dtype}")
+            tex = t8.astype(np.float32) / 255.0
+            if vertex_colors is not None:
+                colors = _colors01(vertex_colors, len(v), "vertex_colors")
+        else:
+            colors = _colors01(DEFAULT_MESH_RGB if vertex_colors is None else vertex_colors, len(v), "vertex_colors")
+        sh = _MeshShader(vw, f, cam, colors, uv, tex, shading, wireframe, line, line_width_px)
+        box = _projected_box(cam, vw[np.unique(f)])
+        if box is not None:
+            x0, y0, x1, y1 = box
+            ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+            u_c, v_c = xs.ravel().astype(np.float64), ys.ravel().astype(np.float64)
+            dirs = cam.rays(u_c, v_c)
+            hits = sh.scene.cast(cam.eye, dirs, exact=False)
+            sh.reduce_texture(hits.face_ids[hits.hit])
+            col, nrm = sh.shade(hits, dirs, _ideal_px(cam, u_c, v_c))
+            hb = hits.hit.reshape(ys.shape)
+            db = sh.scene.plane_t(hits, cam.eye, dirs).reshape(ys.shape)   # exact depth
+            col = np.where(hits.hit[:, None], col, bg).reshape(ys.shape + (3,))
+            edge, near = _edge_pixels(hb, db)
+            s = int(supersample)
+            ey, ex = np.nonzero(edge)
+            if s > 1 and len(ey):
+                off = (np.arange(s) + 0.5) / s - 0.5                     # (s,) sub-pixel offsets
+                oy, ox = np.meshgrid(off, off, indexing="ij")
+                su = (ex[:, None] + x0 + ox.ravel()[None, :]).ravel()    # (e * s * s,)
+                sv = (ey[:, None] + y0 + oy.ravel()[None, :]).ravel()
+                sdirs = cam.rays(su, sv)
+                sub = sh.scene.cast(cam.eye, sdirs, exact=False)
+                scol, _ = sh.shade(sub, sdirs, _ideal_px(cam, su, sv))
+                scol = np.where(sub.hit[:, None], scol, bg)
+                col[ey, ex] = scol.reshape(len(ey), s * s, 3).mean(1)
+            if silhouette:
+                col[near] = line
+            sl = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+            rgb[sl] = col
+            depth[sl] = db
+            tri_img[sl] = hits.face_ids.reshape(ys.shape)
+            R = cam.cam_from_world[:3, :3]
+            nrm_img[sl] = np.einsum("kc,dc->kd", nrm, R).reshape(ys.shape + (3,))
+    if pts is not None:
+        pc = DEFAULT_POINT_RGB if point_colors is None else point_colors
+        _draw_points(rgb, depth, cam, pts @ to_world.T, _colors01(pc, len(pts), "point_colors"), float(point_size_px))
+    out = np.clip(np.rint(rgb * np.float32(255.0)), 0, 255).astype(np.uint8)
+    return RenderResult(rgb=out, coverage_mask=np.isfinite(depth), depth_mm=depth.astype(np.float32), camera=cam,
+                        triangle_ids=tri_img, normals_cam=nrm_img)
+
+
+def _ideal_px(cam: ViewCamera, u, v) -> np.ndarray:
+    """(k, 2) undistorted ("ideal") pixel positions of raw pixels: the plane where projected
+    edges are straight (equal to (u, v) without distortion)."""
+    if not cam.distorted:
+        return np.stack([np.asarray(u, float).ravel(), np.asarray(v, float).ravel()], 1)
+    xn, yn = cam._normalised(u, v)
+    K = cam.K
+    return np.stack([K[0, 0] * xn + K[0, 1] * yn + K[0, 2], K[1, 1] * yn + K[1, 2]], 1)
+
+
+def sample_bilinear(image: np.ndarray, xy_px: np.ndarray) -> np.ndarray:
+    """Bilinear samples ``(k, c)`` of an ``(h, w, c)`` image at ``(k, 2)`` pixel positions
+    (x = column, y = row, integer = pixel centre; borders replicated), in the image's dtype.
+
+    ``cv2.remap`` does the work; its maps must have sides below 32767, so the positions are
+    laid out in rows of 1024.
+
+    Examples
+    --------
+    >>> img = np.array([[[0.0], [10.0]]], np.float32)[:, :, [0, 0, 0]]
+    >>> sample_bilinear(img, np.array([[0.25, 0.0]]))[0].tolist()
+    [2.5, 2.5, 2.5]
+    """
+    import cv2
+
+    k = len(xy_px)
+    cols = 1024
+    rows = max(1, -(-k // cols))
+    maps = np.zeros((rows * cols, 2), np.float32)
+    maps[:k] = xy_px
+    maps = maps.reshape(rows, cols, 2)
+    out = cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(rows * cols, -1)[:k]
+
+
+def _draw_points(rgb, depth, cam: ViewCamera, pts_world, colors, size_px: float) -> None:
+    """Draw points as anti-aliased discs of diameter ``size_px``, depth-tested against the
+    mesh (:data:`POINT_DEPTH_TOLERANCE_MM`) and each other (nearest wins); in place."""
+    H, W = depth.shape
+    pc = cam.to_cam(pts_world)
+    front = pc[:, 2] > 0
+    if not front.any():
+        return
+    pc, colors = pc[front], colors[front]
+    uv = _project_cam(pc, cam.K, cam.dist if cam.distorted else None)  # (k, 2)
+    r = 0.5 * size_px
+    reach = int(math.ceil(r + 0.5))
+    oy, ox = np.mgrid[-reach:reach + 1, -reach:reach + 1]
+    ox, oy = ox.ravel(), oy.ravel()                                    # (s,)
+    cu, cv = np.rint(uv[:, 0]).astype(np.int64), np.rint(uv[:, 1]).astype(np.int64)
+    px = cu[:, None] + ox[None, :]                                     # (k, s)
+    py = cv[:, None] + oy[None, :]
+    dist = np.hypot(px - uv[:, :1], py - uv[:, 1:2])
+    cover = np.clip(r + 0.5 - dist, 0.0, 1.0)                          # analytic disc coverage
+    z = np.broadcast_to(pc[:, 2:3], px.shape)
+    ok = (cover > 0) & (px >= 0) & (px < W) & (py >= 0) & (py < H)
+    pid = np.broadcast_to(np.arange(len(pc))[:, None], px.shape)
+    px, py, cover, z, pid = px[ok], py[ok], cover[ok], z[ok], pid[ok]
+    pix = py * W + px
+    flat_depth = depth.ravel()
+    vis = z <= flat_depth[pix] + POINT_DEPTH_TOLERANCE_MM
+    pix, cover, z, pid = pix[vis], cover[vis], z[vis], pid[vis]
+    order = np.lexsort((pid, z, pix))                                   # per pixel: nearest first
+    pix, cover, z, pid = pix[order], cover[order], z[order], pid[order]
+    first = np.r_[True, pix[1:] != pix[:-1]]
+    pix, cover, z, pid = pix[first], cover[first], z[first], pid[first]
+    flat = rgb.reshape(-1, 3)
+    flat[pix] = flat[pix] * (1 - cover[:, None]) + colors[pid] * cover[:, None]
+    solid = cover >= 0.5
+    flat_depth[pix[solid]] = np.minimum(flat_depth[pix[solid]], z[solid])
+
+
+def render_mesh_layers(
+    vertices,
+    faces,
+    *,
+    vertex_colors=None,
+    uvs=None,
+    texture=None,
+    view: str = "front",
+    frame: str | None = None,
+    camera: dict | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    background=(1.0, 1.0, 1.0),
+    point_cloud=None,
+    point_colors=None,
+    point_size_px: float = 3.0,
+    shading: str = "smooth",
+    wireframe: bool = False,
+    silhouette: bool = False,
+    line_rgb=DEFAULT_LINE_RGB,
+    line_width_px: float = 1.0,
+    supersample: int = SUPERSAMPLE,
+) -> RenderResult:
+    """Render a mesh like :func:`render_mesh` and return the layers too: coverage mask, depth,
+    triangle ids, normals and the camera (no extra cost: they come from the same rays).
+
+    Use it for back-projection overlays: ``overlay_on_image(photo, res.rgb, res.coverage_mask)``.
+    """
+    return _render(
+        vertices, faces, vertex_colors=vertex_colors, uvs=uvs, texture=texture, view=view,
+        frame=frame, camera=camera, width=width, height=height, background=background,
+        point_cloud=point_cloud, point_colors=point_colors, point_size_px=point_size_px, shading=shading,
+        wireframe=wireframe, silhouette=silhouette, line_rgb=line_rgb, line_width_px=line_width_px,
+        supersample=supersample,
+    )
+
+
+def render_mesh(
+    vertices,
+    faces,
+    *,
+    vertex_colors=None,
+    uvs=None,
+    texture=None,
+    view: str = "front",
+    frame: str | None = None,
+    camera: dict | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    background=(1.0, 1.0, 1.0),
+    point_cloud=None,
+    point_colors=None,
+    point_size_px: float = 3.0,
+    shading: str = "smooth",
+    wireframe: bool = False,
+    silhouette: bool = False,
+    line_rgb=DEFAULT_LINE_RGB,
+    line_width_px: float = 1.0,
+    supersample: int = SUPERSAMPLE,
+) -> np.ndarray:
+    """Render a triangle mesh offscreen, shaded by a fixed sun light plus ambient.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, mm
+        In the template frame (x = subject's left, y up, z toward the viewer) or the OpenCV
+        camera frame (x right, y down, z forward), see ``frame``.
+    faces : (m, 3) int, 0-based
+        Either winding; both sides are drawn.
+    vertex_colors : (n, 3) uint8, or float in [0, 1], optional
+        Per-vertex colour, interpolated; default a light neutral grey. With a texture it tints it.
+    uvs : (n, 2) float, optional
+        Per-vertex texture coordinates, u to the right, v DOWN from the top image row
+        (``v = row / height``), as in ``meshes/``. Needs ``texture``.
+    texture : (H, W, 3) uint8 RGB, optional
+    view : {"front", "left30", "right30", "profile", "camera"}
+        Standard views look at the bounding-box centre with fixed framing (module docstring);
+        ``"camera"`` renders through ``camera``.
+    frame : {"template", "camera"}, optional
+        Frame of ``vertices`` and ``point_cloud``; default "camera" for ``view="camera"``,
+        else "template". ``view="camera"`` needs "camera".
+    camera : dict, optional
+        For ``view="camera"``: ``K`` (3, 3) px, ``width``, ``height`` px, optionally ``dist``
+        (5,) OpenCV distortion of the raw image, and ``cam_from_mesh`` (4, 4), mm, for a mesh
+        given in another frame (default identity).
+    width, height : int, optional
+        Image size for the standard views (default 640x480); for ``view="camera"`` omit them
+        or give the camera's size.
+    background : (3,) float in [0, 1]
+        Exact background RGB.
+    point_cloud : (k, 3) float, mm, optional
+        Points drawn with the mesh as depth-tested discs, in the same frame.
+    point_colors : (k, 3) uint8 or float in [0, 1], optional
+    point_size_px : float
+        Disc diameter, pixels.
+    shading : {"smooth", "flat", "unlit"}
+        Interpolated vertex normals, per-triangle normals (shows facets), or albedo only.
+    wireframe : bool
+        Draw the visible triangle edges over the surface (``line_rgb``, ``line_width_px``).
+    silhouette : bool
+        Outline silhouettes and depth steps with ``line_rgb`` (1 px, on the nearer side).
+    line_rgb : (3,) uint8 or float in [0, 1]
+    line_width_px : float
+    supersample : int in [1, 16]
+        Rays per pixel along each axis at silhouettes and depth steps (1: no anti-aliasing).
+
+    Returns
+    -------
+    (h, w, 3) uint8 RGB
+
+    Raises
+    ------
+    ValueError
+        On malformed input.
+
+    Examples
+    --------
+    >>> v = np.array([[-50.0, -50, 0], [50, -50, 0], [0, 50, 0]])
+    >>> img = render_mesh(v, [[0, 1, 2]], width=64, height=48)
+    >>> img.shape, img[24, 32].tolist() != [255, 255, 255], img[0, 0].tolist()
+    ((48, 64, 3), True, [255, 255, 255])
+    """
+    return _render(
+        vertices, faces, vertex_colors=vertex_colors, uvs=uvs, texture=texture, view=view,
+        frame=frame, camera=camera, width=width, height=height, background=background,
+        point_cloud=point_cloud, point_colors=point_colors, point_size_px=point_size_px, shading=shading,
+        wireframe=wireframe, silhouette=silhouette, line_rgb=line_rgb, line_width_px=line_width_px,
+        supersample=supersample,
+    ).rgb
+
+
+def render_points(
+    points,
+    colors=None,
+    *,
+    view: str = "front",
+    frame: str | None = None,
+    camera: dict | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    background=(1.0, 1.0, 1.0),
+    point_size_px: float = 3.0,
+) -> np.ndarray:
+    """Render a point cloud (unlit anti-aliased discs of diameter ``point_size_px``, nearest
+    in front) with the views of :func:`render_mesh`.
+
+    Parameters
+    ----------
+    points : (k, 3) float, mm, in ``frame``
+    colors : (k, 3) uint8 or float in [0, 1], optional; default dark blue
+
+    Returns
+    -------
+    (h, w, 3) uint8 RGB
+    """
+    if not point_size_px > 0:
+        raise ValueError(f"point_size_px must be > 0; got {point_size_px}")
+    return _render(
+        None, None, point_cloud=points, point_colors=colors, point_size_px=point_size_px,
+        view=view, frame=frame, camera=camera, width=width, height=height, background=background,
+    ).rgb
+
+
+# --------------------------------------------------------------------------- compositing
+
+
+def overlay_on_image(image_rgb, render_rgb, mask_or_alpha, alpha: float = 0.5) -> np.ndarray:
+    """Blend a render over a photo where it was drawn: ``photo * (1 - a) + render * a``.
+
+    Parameters
+    ----------
+    image_rgb, render_rgb : (h, w, 3) uint8
+    mask_or_alpha : (h, w) bool or float in [0, 1]
+        Coverage (e.g. :attr:`RenderResult.coverage_mask`) or a soft alpha.
+    alpha : float in [0, 1]
+        Opacity of the render where the mask is 1.
+
+    Returns
+    -------
+    (h, w, 3) uint8
+
+    Examples
+    --------
+    >>> photo = np.zeros((2, 2, 3), np.uint8); ren = np.full((2, 2, 3), 200, np.uint8)
+    >>> overlay_on_image(photo, ren, np.array([[True, False], [False, False]]))[:, :, 0].tolist()
+    [[100, 0], [0, 0]]
+    """
+    img = np.asarray(image_rgb)
+    ren = np.asarray(render_rgb)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"image_rgb must be (h, w, 3) uint8; got shape {img.shape}, dtype {img.dtype}")
+    if ren.shape != img.shape or ren.dtype != np.uint8:
+        raise ValueError(f"render_rgb must be uint8 of the image's shape {img.shape}; got {ren.shape}, {ren.dtype}")
+    m = np.asarray(mask_or_alpha)
+    if m.shape != img.shape[:2]:
+        raise ValueError(f"mask_or_alpha must have shape {img.shape[:2]}; got {m.shape}")
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha must be in [0, 1]; got {alpha}")
+    a = m.astype(np.float64)
+    if a.size and (a.min() < 0 or a.max() > 1):
+        raise ValueError(f"mask_or_alpha must lie in [0, 1]; got range [{a.min():.3g}, {a.max():.3g}]")
+    a = (a * alpha)[:, :, None]  # (h, w, 1)
+    out = img.astype(np.float64) * (1 - a) + ren.astype(np.float64) * a
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def image_grid(
+    images,
+    cols: int,
+    labels=None,
+    *,
+    pad_px: int = 6,
+    background: int = 255,
+) -> np.ndarray:
+    """Tile RGB images into a grid, each under an optional label drawn with ``cv2.putText``.
+
+    Images of different sizes are centred in cells of the largest size; grey images are
+    expanded to RGB.
+
+    Parameters
+    ----------
+    images : sequence of (h, w, 3) or (h, w) uint8
+    cols : int, >= 1
+    labels : sequence of str, optional, one per image
+    pad_px : int
+        Gap between cells and around the grid.
+    background : int
+        Grey level of gaps and label strips.
+
+    Returns
+    -------
+    (H, W, 3) uint8
+
+    Examples
+    --------
+    >>> g = image_grid([np.zeros((10, 20, 3), np.uint8)] * 3, cols=2, pad_px=0)
+    >>> g.shape
+    (20, 40, 3)
+    """
+    import cv2
+
+    imgs = []
+    for i, im in enumerate(images):
+        a = np.asarray(im)
+        if a.dtype != np.uint8 or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
+            raise ValueError(f"images[{i}] must be (h, w, 3) or (h, w) uint8; got shape {a.shape}, dtype {a.dtype}")
+        imgs.append(np.repeat(a[:, :, None], 3, axis=2) if a.ndim == 2 else a)
+    if not imgs:
+        raise ValueError("images must hold at least one image; got 0")
+    if int(cols) != cols or cols < 1:
+        raise ValueError(f"cols must be an integer >= 1; got {cols}")
+    if labels is not None:
+        labels = [str(s) for s in labels]
+        if len(labels) != len(imgs):
+            raise ValueError(f"labels must have one entry per image ({len(imgs)}); got {len(labels)}")
+    if pad_px < 0:
+        raise ValueError(f"pad_px must be >= 0; got {pad_px}")
+    cols = min(int(cols), len(imgs))
+    rows = -(-len(imgs) // cols)
+    ch = max(a.shape[0] for a in imgs)
+    cw = max(a.shape[1] for a in imgs)
+    font, scale, thick = cv2.FONT_HERSHEY_SIMPLEX, 0.55, 1
+    strip = 0
+    if labels is not None:
+        (_, th), base = cv2.getTextSize("Ag", font, scale, thick)
+        strip = th + base + 8
+    H = rows * (ch + strip) + (rows + 1) * pad_px
+    W = cols * cw + (cols + 1) * pad_px
+    out = np.full((H, W, 3), background, np.uint8)
+    ink = (0, 0, 0) if background > 127 else (255, 255, 255)
+    for i, a in enumerate(imgs):
+        r, c = divmod(i, cols)
+        y0 = pad_px + r * (ch + strip + pad_px)
+        x0 = pad_px + c * (cw + pad_px)
+        if labels is not None:
+            text = labels[i]
+            # shorten until it fits the cell
+            while text and cv2.getTextSize(text, font, scale, thick)[0][0] > cw - 4:
+                text = text[:-2] + "~" if len(text) > 2 else ""
+            cv2.putText(out, text, (x0 + 2, y0 + strip - base - 4), font, scale, ink, thick, cv2.LINE_AA)
+        oy = y0 + strip + (ch - a.shape[0]) // 2
+        ox = x0 + (cw - a.shape[1]) // 2
+        out[oy : oy + a.shape[0], ox : ox + a.shape[1]] = a
+    return out

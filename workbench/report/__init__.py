@@ -1,0 +1,43 @@
+"""Reports: self-contained HTML pages and charts from PNGs and numbers.
+
+Public names are imported lazily from their modules (``import workbench.report`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # calibration
+    "calibration_report": "calibration",
+    "contact_sheet": "calibration",
+    "detection_png": "calibration",
+    "distortion_field_png": "calibration",
+    "model_comparison_rows": "calibration",
+    "per_view_errors_png": "calibration",
+    # html
+    "Report": "html",
+    "colorbar_png": "html",
+    "colormap_rgb": "html",
+    "display_path": "html",
+    "format_value": "html",
+    "histogram_png": "html",
+    "mesh_viewer_html": "html",
+    # pages
+    "capture_label": "pages",
+    "match_figure": "pages",
+    "reconstruct_report": "pages",
+    "sample_texture": "pages",
+    "skin_figure": "pages",
+    "stereo_page": "pages",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

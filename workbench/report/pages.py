@@ -1,0 +1,203 @@
+"""The figures and HTML pages of the stereo and reconstruct pipelines (paper figs 2-5).
+
+Figures are drawn from a run's results (OpenCV for image overlays, the ray-casting renderer
+:mod:`workbench.render.rendering` for meshes) and written next to ``report.html`` in the run's folder
+through :mod:`workbench.io`. Pages name the capture relative to the run folder (or by its last
+two folder names), never by an absolute path of the machine that made them.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from workbench import io, log
+
+
+# ----------------------------------------------------------------------------- image figures
+
+
+def skin_figure(capture, sparse) -> np.ndarray:
+    """Skin mask with its box and row/column-sum profiles, left | right (paper fig 2)."""
+    import cv2
+
+    panels = []
+    for img, skin in ((capture.left_rgb, sparse.skin_left), (capture.right_rgb, sparse.skin_right)):
+        vis = (0.45 * img).astype(np.uint8)
+        vis[skin.mask] = img[skin.mask]
+        u0, v0, u1, v1 = skin.box_px
+        cv2.rectangle(vis, (u0, v0), (u1, v1), (255, 40, 40), 2)
+        cols, rows = skin.mask.sum(axis=0), skin.mask.sum(axis=1)
+        h, w = skin.mask.shape
+        pc = (h - 1 - 60 * cols / max(cols.max(), 1)).astype(np.int32)
+        pr = (60 * rows / max(rows.max(), 1)).astype(np.int32)
+        cv2.polylines(vis, [np.c_[np.arange(w), pc].astype(np.int32)], False, (255, 255, 0), 1)
+        cv2.polylines(vis, [np.c_[pr, np.arange(h)].astype(np.int32)], False, (255, 255, 0), 1)
+        cv2.putText(vis, f"skin {int(skin.mask.sum())} px  box {skin.box_px}", (8, 20),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        panels.append(vis)
+    return np.hstack(panels)
+
+
+def match_figure(capture, sparse) -> np.ndarray:
+    """Left image with an arrow from each left corner to its match's right position (fig 3)."""
+    import cv2
+
+    vis = capture.left_rgb.copy()
+    for (ul, vl), (ur, vr) in zip(sparse.uv_left_px, sparse.uv_right_px):
+        cv2.arrowedLine(vis, (int(round(ul)), int(round(vl))), (int(round(ur)), int(round(vr))),
+                        (40, 255, 40), 1, cv2.LINE_AA, tipLength=0.05)
+        cv2.circle(vis, (int(round(ul)), int(round(vl))), 2, (255, 40, 40), -1)
+    cv2.putText(vis, f"{len(sparse.uv_left_px)} verified matches ({sparse.check}); arrows: left -> right position",
+                (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.hstack([vis, capture.right_rgb])
+
+
+def _heat(values: np.ndarray, vmax: float) -> np.ndarray:
+    """(n,) -> (n, 3) uint8 blue (0) .. red (vmax) colours."""
+    from workbench.report.html import colormap_rgb
+
+    return colormap_rgb(values, 0.0, max(vmax, 1e-9), "jet")
+
+
+def capture_label(capture, out_dir, recorded: str | None = None) -> str:
+    """How a page in ``out_dir`` names its capture (:func:`workbench.report.html.display_path`).
+
+    ``recorded`` is params.json's ``capture_dir``, relative to the run folder; when the page is
+    written in a temporary folder inside the run folder, it tells which folder that is."""
+    import os
+
+    from workbench.report.html import display_path
+
+    out_dir = Path(out_dir)
+    if recorded and not os.path.isabs(str(recorded)):
+        for base in (out_dir, out_dir.parent):
+            if os.path.realpath(base / recorded) == os.path.realpath(capture.path):
+                return display_path(capture.path, base)
+    return display_path(capture.path, out_dir)
+
+
+# ----------------------------------------------------------------------------- pages
+
+
+def stereo_page(out_dir: Path, capture, sparse, config_dict: dict, title: str = "Stereo front end",
+                capture_name: str | None = None):
+    """Figs 2 and 3, counts, the disparity histogram; returns the Report (not yet written).
+
+    ``capture_name`` is how the page names the capture (default :func:`capture_label`)."""
+    from workbench.report.html import Report, histogram_png
+
+    out_dir = Path(out_dir)
+    io.write_image_rgb(out_dir / "fig2_skin.png", skin_figure(capture, sparse))
+    io.write_image_rgb(out_dir / "fig3_matches.png", match_figure(capture, sparse))
+    disp = sparse.uv_left_px[:, 0] - sparse.uv_right_px[:, 0]
+    io.write_image_rgb(out_dir / "disparity_hist.png",
+                       histogram_png({"x_left - x_right": disp}, bins=30, xlabel="disparity (px)",
+                                     title="Disparity of the verified matches"))
+    rep = Report(title)
+    rep.add_text("Input", f"Capture: {capture_name or capture_label(capture, out_dir)}\nRig: {capture.calib.rig}; image "
+                 f"{capture.calib.image_size_px[0]}x{capture.calib.image_size_px[1]} px.\n"
+                 + ("Points are in millimetres (calibrated parallel rig)." if sparse.metric else
+                    "Points are in unit-baseline units: the scale of a general pair is unknown until alignment."))
+    rep.add_table("Counts per stage", _flatten(sparse.stats))
+    rep.add_figure("Fig. 2 — skin segmentation and face box", "fig2_skin.png",
+                   "Biggest skin blob of each image (bright), its bounding box (red) from the row/column sums (yellow).")
+    rep.add_figure("Fig. 3 — verified corner matches", "fig3_matches.png",
+                   f"Arrows from each left corner to its right-image position; check: {sparse.check}.")
+    rep.add_figure("Disparity histogram", "disparity_hist.png", "")
+    if sparse.depth_comparison:
+        rep.add_table("Depth: paper eqs 6-7 vs linear triangulation", _flatten(sparse.depth_comparison))
+    return rep
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict) -> Path:
+    """Write figs 2-5, tables and an interactive viewer for one reconstruction; returns the page."""
+    from workbench.render import rendering
+    from workbench.surface.closest import point_to_surface_mm
+    from workbench.report.html import histogram_png, mesh_viewer_html
+
+    out_dir = Path(out_dir)
+    rep = stereo_page(out_dir, capture, rec.sparse, params.get("config", {}), title="Reconstruction",
+                      capture_name=capture_label(capture, out_dir, params.get("capture_dir")))
+    t = rec.template
+    fit = rec.fit
+    tex_path = out_dir / "face_texture.png"
+    texture = io.read_image_rgb(tex_path) if tex_path.is_file() else None
+    # fig 4: template vs deformed (template frame), coloured by the displacement
+    disp = np.linalg.norm(fit.vertices_template_mm - t.vertices_mm, axis=1)
+    vmax = max(float(np.percentile(disp, 99)), 1.0)
+    log.info("rendering report figures")
+    views = []
+    for view in ("front", "left30", "profile"):   # 480x360 panels: the page shows them at that size
+        views.append(rendering.render_mesh(t.vertices_mm, t.faces, view=view, width=480, height=360))
+        views.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, view=view, width=480, height=360,
+                                           vertex_colors=_heat(disp, vmax)))
+    labels = ["template", f"fitted (colour = |d|, red = {vmax:.1f} mm)"] * 3
+    io.write_image_rgb(out_dir / "fig4_template_vs_fitted.png", rendering.image_grid(views, 2, labels))
+    rep.add_figure("Fig. 4 — template and fitted face", "fig4_template_vs_fitted.png",
+                   "Left: the template; right: the fitted face in the template's frame, coloured by how far "
+                   "each vertex moved (blue 0 mm, red at the 99th percentile).")
+    # fig 5: back-projection onto the left photo (its lens model included) + textured 3-D model
+    w, h = capture.calib.image_size_px
+    cam = {"K": capture.calib.K_left, "width": w, "height": h, "dist": capture.calib.dist_left}
+    wire = rendering.render_mesh_layers(rec.vertices_cam_mm, t.faces, view="camera", camera=cam,
+                                        vertex_colors=_heat(np.zeros(t.n_vertices), 1.0), wireframe=True,
+                                        line_rgb=(0.24, 0.9, 1.0))
+    overlay = rendering.overlay_on_image(capture.left_rgb, wire.rgb, wire.coverage_mask, alpha=0.55)
+    pw = min(w, 640)                                 # panels at most 640 px wide, the capture's aspect
+    ph = int(round(h * pw / w))
+    if pw != w:
+        import cv2
+
+        overlay = cv2.resize(overlay, (pw, ph), interpolation=cv2.INTER_AREA)
+    panels = [overlay]
+    if texture is not None:
+        for view in ("front", "left30", "right30"):
+            panels.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, uvs=t.uvs, texture=texture,
+                                                view=view, width=pw, height=ph))
+    io.write_image_rgb(out_dir / "fig5_backprojection.png",
+                       rendering.image_grid(panels, 2, ["fitted mesh over the left image", "textured: front",
+                                                        "textured: left 30°", "textured: right 30°"][:len(panels)]))
+    rep.add_figure("Fig. 5 — back-projection and textured model", "fig5_backprojection.png",
+                   "The fitted mesh rendered through the left camera's calibration (lens distortion included) "
+                   "over its image, visible triangle edges drawn, and the model textured from the images.")
+    # residuals
+    d = point_to_surface_mm(rec.points_cam_mm, rec.vertices_cam_mm, t.faces)
+    io.write_image_rgb(out_dir / "residual_hist.png",
+                       histogram_png({"corner to fitted surface": np.minimum(d, 10.0)}, bins=40,
+                                     xlabel="distance (mm, clipped at 10)", title="Fit residuals"))
+    rep.add_figure("Fit residuals", "residual_hist.png",
+                   f"Distance of each sparse corner to the fitted surface: median {np.median(d):.2f} mm, "
+                   f"90th percentile {np.percentile(d, 90):.2f} mm.")
+    rep.add_table("Parameters α (−1 … 1)", [{"parameter": k, "alpha": v} for k, v in params["alpha"].items()])
+    rep.add_table("Alignment and correspondence", {
+        "scale source": params["scale_source"], **{f"initial.{k}": v for k, v in params["camera_from_template_initial"].items()
+                                                  if not isinstance(v, list)},
+        "final scale": params["camera_from_template"]["scale"], **params["correspondence"],
+        "rms residual (mm)": params["residuals"]["rms_mm"], "rms normal residual (mm)": params["residuals"]["rms_normal_mm"],
+    })
+    rep.add_timings({k: v for k, v in timings.items() if "." not in k and k not in ("total", "reconstruct_with_outputs")})
+    colors = sample_texture(texture, t.uvs) if texture is not None else None
+    rep.add_html("<h2>Interactive 3-D view</h2><p>Drag to rotate.</p>"
+                 + mesh_viewer_html(fit.vertices_template_mm, t.faces, colors=colors, frame="template"))
+    rep.add_config(params.get("config", {}))
+    return rep.write(out_dir)
+
+
+def sample_texture(texture: np.ndarray, uvs: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8 texture colour at each per-vertex UV (v down)."""
+    h, w = texture.shape[:2]
+    c = np.clip((uvs[:, 0] * w).astype(int), 0, w - 1)
+    r = np.clip((uvs[:, 1] * h).astype(int), 0, h - 1)
+    return texture[r, c]

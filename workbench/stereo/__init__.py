@@ -1,0 +1,60 @@
+"""Stereo front end (paper §2.1-2.4): skin segmentation, Harris corners, corner matching
+(SVD / relaxation / SIFT), the normalised working pair, and two-view geometry and depth
+-> verified sparse 3-D face points.
+
+Public names are imported lazily from their modules (``import workbench.stereo`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # corners
+    "Corners": "corners",
+    "CornersConfig": "corners",
+    "detect_corners": "corners",
+    # matching
+    "METHODS": "matching",
+    "Matches": "matching",
+    "MatchingConfig": "matching",
+    "Verification": "matching",
+    "local_affines": "matching",
+    "match_corners": "matching",
+    "predict_right": "matching",
+    "refine_affine": "matching",
+    "verify_matches": "matching",
+    "warped_ncc": "matching",
+    # segmentation
+    "DEFAULT_SKIN_MODEL": "segmentation",
+    "SegmentationConfig": "segmentation",
+    "SkinModel": "segmentation",
+    "SkinResult": "segmentation",
+    "segment_skin": "segmentation",
+    # two_view
+    "SparseResult": "two_view",
+    "StereoConfig": "two_view",
+    "TwoViewGeometry": "two_view",
+    "reconstruct_sparse": "two_view",
+    "triangulate": "two_view",
+    "triangulate_raw": "two_view",
+    # working
+    "FacePose2D": "working",
+    "WORKING_PX_PER_MM": "working",
+    "WorkingConfig": "working",
+    "WorkingPair": "working",
+    "WorkingView": "working",
+    "face_pose_2d": "working",
+    "face_region_mask": "working",
+    "make_working_pair": "working",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

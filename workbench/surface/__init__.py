@@ -1,0 +1,43 @@
+"""Surface: subdivision and fairing (smoothing), mesh quality, and exact point-to-surface
+distances (closest).
+
+Public names are imported lazily from their modules (``import workbench.surface`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # closest
+    "ClosestPoints": "closest",
+    "MeshScene": "closest",
+    "RayHits": "closest",
+    "default_threads": "closest",
+    "point_to_surface_mm": "closest",
+    # quality
+    "SurfaceDistance": "quality",
+    "aspect_ratios": "quality",
+    "compare": "quality",
+    "dihedral_angles_deg": "quality",
+    "mean_curvature": "quality",
+    "mesh_quality": "quality",
+    "surface_distance": "quality",
+    # smoothing
+    "FairingResult": "smoothing",
+    "SubdivisionResult": "smoothing",
+    "check_triangle_mesh": "smoothing",
+    "edges_of": "smoothing",
+    "fair": "smoothing",
+    "subdivide": "smoothing",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,0 +1,59 @@
+"""Low-bandwidth telepresence (paper §1): avatar package, emotion codes and the web viewer (web/).
+
+Public names are imported lazily from their modules (``import workbench.telepresence`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # codec
+    "Animation": "codec",
+    "Avatar": "codec",
+    "AvatarConfig": "codec",
+    "CodecError": "codec",
+    "Frame": "codec",
+    "FrameRenderer": "codec",
+    "LiveServer": "codec",
+    "ReceiverModel": "codec",
+    "StreamConfig": "codec",
+    "StreamDecoder": "codec",
+    "StreamEncoder": "codec",
+    "animate": "codec",
+    "bits_by_kind": "codec",
+    "coding_alternatives": "codec",
+    "decode_avatar": "codec",
+    "decode_frames": "codec",
+    "decode_stream_header": "codec",
+    "dequantize": "codec",
+    "emoticon_codes": "codec",
+    "emoticon_events": "codec",
+    "encode_avatar": "codec",
+    "encode_frames": "codec",
+    "encode_stream_header": "codec",
+    "encode_texture": "codec",
+    "frame_kind": "codec",
+    "pack_stream": "codec",
+    "parse_packet": "codec",
+    "pose_matrix": "codec",
+    "quantize": "codec",
+    "receiver_model": "codec",
+    "scripted_animation": "codec",
+    "unpack_stream": "codec",
+    "video_camera": "codec",
+    "viewer_assets": "codec",
+    "viewer_html": "codec",
+    "websocket_accept": "codec",
+    "websocket_frame": "codec",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,0 +1,48 @@
+"""Texture: UV layout and the bake from both views (texturing), and the procedural skin texture
+of the synthetic subjects.
+
+Public names are imported lazily from their modules (``import workbench.texture`` stays cheap).
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    # skin_texture
+    "SkinTextureConfig": "skin_texture",
+    "make_skin_texture": "skin_texture",
+    # texturing
+    "BakeResult": "texturing",
+    "TextureConfig": "texturing",
+    "TexturedMesh": "texturing",
+    "UVLayout": "texturing",
+    "View": "texturing",
+    "auto_texture_size": "texturing",
+    "bake_texture": "texturing",
+    "check_mesh": "texturing",
+    "depth_buffer": "texturing",
+    "left_view": "texturing",
+    "mtl_text": "texturing",
+    "obj_text": "texturing",
+    "photometric_error": "texturing",
+    "push_pull_fill": "texturing",
+    "rasterize": "texturing",
+    "render_textured": "texturing",
+    "right_view": "texturing",
+    "texture_mesh": "texturing",
+    "texture_reconstruction": "texturing",
+    "uv_layout": "texturing",
+    "vertex_normals": "texturing",
+    "write_textured_obj": "texturing",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

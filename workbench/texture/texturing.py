@@ -1,0 +1,901 @@
+"""Texture atlas and texture bake from the stereo images (paper §2.8, fig. 5).
+
+Two steps:
+
+1. **UV layout.** A mesh with the template's connectivity (any avatar or emotion frame, any
+   pose) uses the template's own UVs, so every frame shares one texture layout. Any other
+   mesh (subdivided, decimated, a user's mesh) gets an xatlas atlas (``xatlas.parametrize``);
+   xatlas splits vertices along chart seams, so :class:`UVLayout` carries ``vertex_map``:
+   output vertex ``k`` is input vertex ``vertex_map[k]``.
+2. **Bake.** Every texel of the texture is a point on the surface: the mesh triangles are
+   rasterised in UV space at the texture resolution (:func:`rasterize`) and camera-frame
+   positions are interpolated with the (exact, affine) UV barycentrics. Each texel point is
+   projected into each camera with its lens model (``cv2.projectPoints`` with the capture's
+   ``dist``: the photos are raw, distorted images), tested for facing the camera and for
+   visibility against what that camera sees through its pixel centres
+   (:func:`workbench.render.rendering.visible_surface`, the renderer's ray casting, distortion
+   included), and the image is sampled bilinearly. The visibility test compares the depth at
+   which the pixel's own ray meets the texel's triangle plane with the depth of the first hit,
+   so it carries no slope error from the texel not lying on the pixel centre. Texels seen by
+   several cameras are blended with weights ``cos(theta) ** blend_power`` (``theta``: angle
+   between the surface normal and the ray to the camera). Texels no camera saw (self-occluded,
+   grazing, outside the images) and the gutter between charts are filled by a push-pull
+   pyramid (Gortler et al., "The Lumigraph", SIGGRAPH 1996, §3.3 pull-push), so there are
+   no black holes on the face and bilinear lookups at chart borders do not bleed.
+
+Conventions: texture coordinates ``uvs`` are u right, v DOWN from the top image row, as in
+``meshes/``; texel ``(i, j)`` of an ``(S, S)`` texture has its centre at
+``((j + 0.5) / S, (i + 0.5) / S)``. OBJ files store ``v`` upward: :func:`write_textured_obj`
+flips it. Camera poses are ``X_cam = R X_left + t`` (OpenCV ``stereoCalibrate``), in the unit
+of the mesh vertices (mm for calibrated rigs; for general rigs pass the stereo stage's ``R``
+and ``t`` scaled to the mesh unit).
+
+:func:`render_textured` renders the textured mesh back into a camera image, unshaded, through the
+same ray casting (perspective-correct UVs from the hits' barycentrics, bilinear lookup, same
+pixel convention and lens model), to measure the photometric error of a bake.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from workbench import _checks
+from workbench.types import StageError
+
+UV_SOURCES = ("template", "xatlas")
+
+
+@dataclass(frozen=True)
+class TextureConfig:
+    """Settings of :func:`bake_texture`.
+
+    size_px             : texture width = height, texels; None (default): the smallest power
+                          of two in [256, 4096] at which the median texel of the sharpest
+                          view covers at most ``max_texel_px`` pixels
+                          (:func:`auto_texture_size`: 512 for the 640x480 dev set, where a
+                          1024 texture only repeats the image at 0.26 px per texel)
+    max_texel_px        : the automatic size's bound on the median texel footprint, pixels
+                          (0.75: finer than the image's own detail, which bilinear lookup keeps)
+    depth_tolerance_rel : a texel is visible if its depth exceeds the first hit of the nearest
+                          pixel's ray by at most this fraction of the mesh's bounding-box
+                          diagonal (1 %: ~2 mm on a face; below the nose's self-occlusion)
+    min_cos             : texels seen more obliquely than arccos(min_cos) are not sampled
+                          (0.15: ~81 deg; grazing samples smear)
+    blend_power         : view weight = cos(theta) ** blend_power
+    fill                : "pushpull" (fill unseen texels and gutter) or "none" (leave black)
+    """
+
+    size_px: int | None = None
+    max_texel_px: float = 0.75
+    depth_tolerance_rel: float = 0.01
+    min_cos: float = 0.15
+    blend_power: float = 2.0
+    fill: str = "pushpull"
+
+    def __post_init__(self):
+        if self.size_px is not None and (isinstance(self.size_px, bool) or not isinstance(self.size_px, (int, np.integer))
+                                         or not 8 <= self.size_px <= 8192):
+            raise ValueError(f"size_px must be None (automatic) or an int in [8, 8192]; got {self.size_px!r}")
+        if not 0 < self.max_texel_px <= 16:
+            raise ValueError(f"max_texel_px must be in (0, 16]; got {self.max_texel_px}")
+        if not 0 < self.depth_tolerance_rel < 1:
+            raise ValueError(f"depth_tolerance_rel must be in (0, 1); got {self.depth_tolerance_rel}")
+        if not 0 <= self.min_cos < 1:
+            raise ValueError(f"min_cos must be in [0, 1); got {self.min_cos}")
+        if not self.blend_power >= 0:
+            raise ValueError(f"blend_power must be >= 0; got {self.blend_power}")
+        _checks.check_choice(self.fill, "fill", ("pushpull", "none"))
+
+
+@dataclass(frozen=True, eq=False)
+class UVLayout:
+    """A mesh with per-vertex texture coordinates.
+
+    vertices   : (n', 3) float64, the input vertices, split along seams for xatlas (same frame)
+    faces      : (m, 3) int64, one per input face, in input order
+    uvs        : (n', 2) float64, u right, v DOWN from the texture's top row, in [0, 1]
+    vertex_map : (n',) int64, input vertex of each output vertex (identity for "template")
+    source     : "template" or "xatlas"
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray
+    vertex_map: np.ndarray
+    source: str
+
+    def __post_init__(self):
+        n = len(self.vertices)
+        _checks.set_readonly(self, "vertices", (-1, 3))
+        _checks.set_readonly(self, "faces", (-1, 3), np.int64)
+        _checks.set_readonly(self, "uvs", (n, 2))
+        _checks.set_readonly(self, "vertex_map", (n,), np.int64)
+        _checks.check_choice(self.source, "source", UV_SOURCES)
+
+
+@dataclass(frozen=True, eq=False)
+class View:
+    """One camera that saw the face.
+
+    image_rgb : (h, w, 3) uint8, undistorted
+    K         : (3, 3) float64, pixels
+    R         : (3, 3) float64, ``X_cam = R X_left + t``
+    t         : (3,) float64, in the unit of the mesh vertices
+    name      : label for statistics ("left", "right")
+    mask      : (h, w) bool or None; only pixels inside it are sampled (e.g. the skin mask, so a
+                mesh a little wider than the face does not pick up the background)
+    dist      : (5,) float64, OpenCV [k1, k2, p1, p2, k3] of ``image_rgb`` (raw, distorted
+                pixels); zeros for an undistorted image
+    """
+
+    image_rgb: np.ndarray
+    K: np.ndarray
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    name: str = "left"
+    mask: np.ndarray | None = None
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
+
+    def __post_init__(self):
+        img = np.asarray(self.image_rgb)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"image_rgb must be (h, w, 3) uint8; got shape {img.shape}, dtype {img.dtype}")
+        _checks.set_readonly(self, "image_rgb", img.shape, np.uint8)
+        _checks.set_readonly(self, "K", (3, 3))
+        _checks.set_readonly(self, "R", (3, 3))
+        _checks.set_readonly(self, "t", (3,))
+        _checks.set_readonly(self, "dist", (5,))
+        if self.mask is not None:
+            _checks.set_readonly(self, "mask", img.shape[:2], bool)
+        if np.abs(self.R @ self.R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(self.R) < 0:
+            raise ValueError(f"R must be a rotation matrix; got {self.R.round(6).tolist()}")
+
+    def to_cam(self, points_left: np.ndarray) -> np.ndarray:
+        """(k, 3) left-frame points -> (k, 3) this camera's frame."""
+        return points_left @ self.R.T + self.t
+
+    @property
+    def centre_left(self) -> np.ndarray:
+        """(3,) camera centre in the left frame, ``-R^T t``."""
+        return -self.R.T @ self.t
+
+    @property
+    def camera(self):
+        """This view as a :class:`workbench.render.rendering.ViewCamera` whose world is the left frame."""
+        from workbench.render.rendering import ViewCamera
+
+        cam_from_left = np.eye(4)
+        cam_from_left[:3, :3], cam_from_left[:3, 3] = self.R, self.t
+        h, w = self.image_rgb.shape[:2]
+        return ViewCamera(self.K, cam_from_left, w, h, self.dist)
+
+    def project(self, points_left: np.ndarray) -> np.ndarray:
+        """(k, 3) left-frame points -> (k, 2) raw image pixels (OpenCV, lens distortion included)."""
+        from workbench.render.rendering import _project_cam
+
+        return _project_cam(self.to_cam(np.asarray(points_left, float)), self.K,
+                            self.dist if np.any(self.dist) else None)
+
+
+@dataclass(frozen=True, eq=False)
+class BakeResult:
+    """A baked texture and what each camera contributed.
+
+    texture_rgb  : (S, S, 3) uint8
+    chart_mask   : (S, S) bool, texel centre lies on a mesh triangle in UV space
+    seen_mask    : (S, S) bool, texel sampled by at least one camera (else filled)
+    weights      : dict view name -> (S, S) float32 blend weight (0 where not seen)
+    stats        : dict of plain numbers (texel counts and fractions per view)
+    """
+
+    texture_rgb: np.ndarray
+    chart_mask: np.ndarray
+    seen_mask: np.ndarray
+    weights: dict
+    stats: dict
+
+
+@dataclass(frozen=True, eq=False)
+class TexturedMesh:
+    """A textured mesh ready for :func:`write_textured_obj` and the glTF writer.
+
+    vertices    : (n', 3) float64, same frame as the input (left camera)
+    faces       : (m, 3) int64
+    uvs         : (n', 2) float64, v down
+    texture_rgb : (S, S, 3) uint8
+    vertex_map  : (n',) int64, input vertex of each vertex
+    uv_source   : "template" or "xatlas"
+    bake        : the :class:`BakeResult`
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray
+    texture_rgb: np.ndarray
+    vertex_map: np.ndarray
+    uv_source: str
+    bake: BakeResult
+
+
+# ----------------------------------------------------------------------------- UV layout
+
+
+def uv_layout(vertices, faces, template=None) -> UVLayout:
+    """UVs for a mesh: the template's own for its connectivity, else an xatlas atlas.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        Any frame and unit.
+    faces : (m, 3) int, 0-based
+    template : workbench.fit.template.Template, optional
+        If given and ``faces`` equals ``template.faces`` (same vertex count), its ``uvs`` are
+        used unchanged; otherwise, and when omitted, xatlas makes an atlas.
+
+    Returns
+    -------
+    UVLayout
+
+    Raises
+    ------
+    ValueError
+        If the arrays are malformed.
+
+    Examples
+    --------
+    >>> v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    >>> lay = uv_layout(v, [[0, 1, 2], [1, 3, 2]])
+    >>> lay.source, lay.faces.shape, bool(np.all((lay.uvs >= 0) & (lay.uvs <= 1)))
+    ('xatlas', (2, 3), True)
+    """
+    v, f = check_mesh(vertices, faces)
+    if template is not None and len(v) == template.n_vertices and np.array_equal(f, template.faces):
+        return UVLayout(v, f, np.asarray(template.uvs, float), np.arange(len(v)), "template")
+    import xatlas
+
+    vmap, idx, uv = xatlas.parametrize(v.astype(np.float32), f.astype(np.uint32))
+    vmap = np.asarray(vmap, np.int64)
+    # xatlas's v grows upward like OBJ's; ours grows downward
+    uv = np.asarray(uv, np.float64) * [1.0, -1.0] + [0.0, 1.0]
+    return UVLayout(v[vmap], np.asarray(idx, np.int64), uv, vmap, "xatlas")
+
+
+def check_mesh(vertices, faces, name: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """Validate a triangle mesh -> (float64 (n, 3), int64 (m, 3)); ValueError names ``name``."""
+    raw = np.asarray(faces)
+    if raw.ndim != 2 or raw.shape[1] != 3:
+        raise ValueError(f"{name}: faces must be triangles of shape (m, 3); got {raw.shape}")
+    if raw.size and not np.issubdtype(raw.dtype, np.integer):
+        raise ValueError(f"{name}: faces must hold integer indices; got dtype {raw.dtype}")
+    v = _checks.as_array(vertices, f"{name} vertices", (-1, 3))
+    f = _checks.as_array(raw, f"{name} faces", (-1, 3), np.int64)
+    if len(f) == 0:
+        raise ValueError(f"{name}: faces must hold at least one triangle; got 0")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"{name}: faces index outside [0, {len(v)}); got range [{f.min()}, {f.max()}]")
+    return v, f
+
+
+# ----------------------------------------------------------------------------- rasterising
+
+
+def rasterize(points_px, faces, shape, depth=None) -> tuple[np.ndarray, np.ndarray]:
+    """Rasterise 2-D triangles at pixel centres, optionally with a depth test.
+
+    A pixel centre belongs to a triangle when its screen-space barycentrics are all >= -1e-9.
+    Without ``depth`` the triangles are taken not to overlap (a UV atlas); every triangle is
+    filled with its id by ``cv2.fillPoly`` and each pixel's barycentrics are computed for that
+    candidate; the pixels where the candidate is wrong (and the 1-pixel rim around the filled
+    area) are settled exactly by rays cast at the triangles in a
+    :class:`workbench.surface.closest.MeshScene`. With ``depth`` each triangle is lifted to
+    ``(x, y, 1 / depth)`` -- planar, since ``1 / Z`` is affine in screen space -- and rays down
+    the third axis find the nearest triangle at every pixel centre in the filled area.
+
+    Parameters
+    ----------
+    points_px : (n, 2) float
+        Vertex positions in pixels, integer = pixel centre, x = column, y = row.
+    faces : (m, 3) int
+    shape : (h, w)
+    depth : (n,) float, optional
+        Vertex depths (> 0); the nearest triangle wins. Triangles with a vertex at depth <= 0
+        are dropped.
+
+    Returns
+    -------
+    tri_id : (h, w) int64, covering triangle, -1 where none
+    bary : (h, w, 3) float64, screen-space barycentrics of the pixel centre in that triangle
+
+    Examples
+    --------
+    >>> tri, bary = rasterize([[0, 0], [3, 0], [0, 3]], [[0, 1, 2]], (4, 4))
+    >>> int((tri == 0).sum()), bary[0, 0].tolist()
+    (10, [1.0, 0.0, 0.0])
+    """
+    p_all = _checks.as_array(points_px, "points_px", (-1, 2))
+    f_all = _checks.as_array(faces, "faces", (-1, 3), np.int64)
+    h, w = int(shape[0]), int(shape[1])
+    if len(f_all) and (f_all.min() < 0 or f_all.max() >= len(p_all)):
+        raise ValueError(f"faces must index [0, {len(p_all)}); got range [{f_all.min()}, {f_all.max()}]")
+    iz = None
+    if depth is not None:
+        z = _checks.as_array(depth, "depth", (len(p_all),))
+        iz = 1.0 / np.where(z > 0, z, np.nan)
+    ys, xs, t, lam = _raster_sparse(p_all, f_all, h, w, iz)
+    tri_id = np.full((h, w), -1, np.int64)
+    bary = np.zeros((h, w, 3))
+    tri_id[ys, xs] = t
+    bary[ys, xs] = lam
+    return tri_id, bary
+
+
+def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None):
+    """The covered pixels of :func:`rasterize`: rows, columns (k,) int64, triangle (k,) int64,
+    barycentrics (k, 3) float64 (in a fixed order: the filled pixels row by row, then the ones
+    settled by rays)."""
+    import cv2
+
+    from workbench.surface.closest import MeshScene
+
+    p = p_all[f_all]                                                 # (m, 3, 2)
+    area = ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+            - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))  # (m,) twice the signed area
+    ok = (np.abs(area) > 1e-12) & np.isfinite(p).all((1, 2))
+    if iz is not None:
+        ok &= np.isfinite(iz[f_all]).all(1)
+    fixed = np.rint(np.nan_to_num(p) * 16)                            # 4 bits of sub-pixel position
+    ok &= (np.abs(fixed) < 2 ** 30).all((1, 2))
+    ids = np.flatnonzero(ok)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    if len(ids) == 0:
+        return empty
+    fixed = fixed[ids].astype(np.int32)
+    # edge functions: barycentric j of (x, y) = e[t, j, 0] x + e[t, j, 1] y + e[t, j, 2]
+    a_, b_, c_ = p[:, 0], p[:, 1], p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(ok, 1.0 / area, 0.0)
+    e = np.zeros((len(p), 3, 3))
+    for j, (q, r) in enumerate(((b_, c_), (c_, a_), (a_, b_))):
+        e[:, j, 0] = (q[:, 1] - r[:, 1]) * inv
+        e[:, j, 1] = (r[:, 0] - q[:, 0]) * inv
+        e[:, j, 2] = (q[:, 0] * r[:, 1] - r[:, 0] * q[:, 1]) * inv
+
+    e9 = e.reshape(-1, 9)
+
+    def bary_of(t, x, y):
+        et = np.take(e9, t, axis=0)                                   # (k, 9): whole rows, fast
+        out = et[:, 2::3] + et[:, 0::3] * x[:, None]
+        out += et[:, 1::3] * y[:, None]
+        return out
+
+    # candidate ids (+1, 0 = none) from OpenCV's polygon filler
+    cand = np.zeros((h, w), np.int32)
+    if iz is None:
+        for i, poly in zip(ids, fixed):
+            cv2.fillPoly(cand, [poly], int(i) + 1, lineType=cv2.LINE_8, shift=4)
+    else:   # one call per triangle: fillPoly with several contours leaves their overlaps empty (even-odd)
+        for poly in fixed:
+            cv2.fillConvexPoly(cand, poly, 1, lineType=cv2.LINE_8, shift=4)
+    filled = cand > 0
+    rim = cv2.dilate(filled.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+    tri = np.full((h, w), -1, np.int64)
+    lam_img = {}                                                      # name -> (rows, cols, barycentrics)
+    if iz is None:
+        idx = np.flatnonzero(filled)
+        ys, xs = np.divmod(idx, w)
+        t = np.take(cand.ravel(), idx).astype(np.int64) - 1           # (k,) candidate triangle
+        lam = bary_of(t, xs.astype(float), ys.astype(float))
+        good = lam.min(1) >= -1e-9
+        if not good.all():
+            idx, ys, xs, t, lam = idx[good], ys[good], xs[good], t[good], lam[good]
+        tri.ravel()[idx] = t
+        lam_img["fill"] = (ys, xs, lam)
+        settle = rim & (tri < 0)
+    else:
+        settle = rim
+    sy, sx = np.nonzero(settle)
+    if len(sy):
+        # exact answer by rays down the third axis at the lifted triangles
+        third = np.zeros(len(p_all)) if iz is None else np.nan_to_num(iz, nan=0.0)
+        top = float(third.max()) if iz is not None else 0.0
+        lifted = np.column_stack([p_all, third / top if top > 0 else third])   # third axis in [0, 1]
+        scene = MeshScene(lifted, f_all[ids])
+        org = np.column_stack([sx, sy, np.full(len(sx), 2.0)]).astype(float)
+        hits = scene.cast(org, np.broadcast_to([0.0, 0.0, -1.0], org.shape), exact=False)
+        hit = hits.hit
+        t = ids[hits.face_ids[hit]]
+        hy, hx = sy[hit], sx[hit]
+        lam = bary_of(t, hx.astype(float), hy.astype(float))
+        # Embree decided inside in float32: accept its triangle up to that precision
+        keep = (lam >= -1e-5).all(1)
+        lam = np.clip(lam[keep], 0.0, None)
+        tri[hy[keep], hx[keep]] = t[keep]
+        lam_img["rays"] = (hy[keep], hx[keep], lam / lam.sum(1, keepdims=True))
+    if not lam_img:
+        return empty
+    ys, xs, lam = (np.concatenate(z) for z in zip(*lam_img.values()))   # two disjoint sets
+    return ys, xs, tri[ys, xs], lam
+
+
+def depth_buffer(vertices_cam, faces, K, shape, dist=None) -> np.ndarray:
+    """(h, w) float64 depth Z of the nearest mesh surface through each pixel centre, inf elsewhere.
+
+    ``vertices_cam`` are in that camera's frame; ``dist`` (5,) is its OpenCV lens distortion
+    (the pixels are raw, distorted ones). Rays are cast by :func:`workbench.render.rendering.visible_surface`.
+    """
+    from workbench.render.rendering import ViewCamera, visible_surface
+
+    h, w = int(shape[0]), int(shape[1])
+    cam = ViewCamera(np.asarray(K, float), np.eye(4), w, h, None if dist is None else np.asarray(dist, float))
+    return visible_surface(vertices_cam, faces, cam).depth_mm
+
+
+def vertex_normals(vertices, faces) -> np.ndarray:
+    """(n, 3) unit area-weighted vertex normals (right-hand rule on the face winding)."""
+    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+# ----------------------------------------------------------------------------- bake
+
+
+def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = TextureConfig()) -> BakeResult:
+    """Bake a texture for a mesh from one or more calibrated camera images.
+
+    Parameters
+    ----------
+    vertices_left : (n, 3) float
+        Left-camera frame (OpenCV axes), any unit consistent with the views' ``t``.
+    faces : (m, 3) int, 0-based; the winding's normals should point out of the face
+        (if most sampled texels face away from the cameras, the winding is taken as reversed)
+    uvs : (n, 2) float, v down, in [0, 1]
+    views : sequence of View
+        The first is normally the left camera (``R = I, t = 0``); all are blended.
+    config : TextureConfig
+
+    Returns
+    -------
+    BakeResult
+
+    Raises
+    ------
+    ValueError
+        On malformed arrays or no views.
+    StageError
+        If no texel is visible in any view (the mesh is not in front of the cameras).
+    """
+    import cv2
+
+    from workbench.render.rendering import sample_bilinear, surface_depth
+
+    v, f = check_mesh(vertices_left, faces)
+    uv = _checks.as_array(uvs, "uvs", (len(v), 2))
+    views = list(views)
+    if not views or not all(isinstance(x, View) for x in views):
+        raise ValueError(f"views must be a non-empty sequence of View; got {[type(x).__name__ for x in views]}")
+    S = int(config.size_px) if config.size_px is not None else auto_texture_size(v, f, uv, views, config.max_texel_px)
+    rows, cols, tk, lam = _raster_sparse(uv * S - 0.5, f, S, S)     # the chart's texels
+    chart = np.zeros((S, S), bool)
+    chart[rows, cols] = True
+    chart_idx = rows * S + cols                                    # (k,)
+    # per-texel values are affine in the barycentrics: float32 sums of per-triangle rows
+    l0, l1, l2 = (lam[:, j:j + 1].astype(np.float32) for j in range(3))   # (k, 1) each
+    i0, i1, i2 = (f[tk, j] for j in range(3))                       # (k,) vertex of each corner
+
+    def interp(per_vertex):                                        # (n, c) -> (k, c) float32
+        pv = np.asarray(per_vertex, np.float32)
+        out = np.take(pv, i0, axis=0)                              # take: ~5x faster than pv[i0]
+        out *= l0
+        for lj, ij in ((l1, i1), (l2, i2)):
+            g = np.take(pv, ij, axis=0)
+            g *= lj
+            out += g
+        return out
+
+    # view-independent per-texel values once, in the left frame; each view rotates them
+    c0 = v.mean(0)                                                 # float32 stays precise near c0
+    X = interp(v - c0)                                             # (k, 3) texel points - c0
+    nrm = interp(vertex_normals(v, f))                             # (k, 3) smooth normals
+    nrm /= np.maximum(np.sqrt(np.einsum("kc,kc->k", nrm, nrm)), 1e-30)[:, None]
+    a_, b_, c_ = (v[f[:, j]] for j in range(3))
+    face_n = np.cross(b_ - a_, c_ - a_)                            # (m, 3), for the plane test
+    tol = config.depth_tolerance_rel * float(np.linalg.norm(v.max(0) - v.min(0)))
+
+    per_view = []
+    for view in views:
+        h, w = view.image_rgb.shape[:2]
+        cam = view.camera
+        R32 = view.R.astype(np.float32)
+        Xc = X @ R32.T
+        Xc += (view.R @ c0 + view.t).astype(np.float32)            # (k, 3) texel points, this camera
+        z = Xc[:, 2]
+        front = z > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            px = _project_cam_f32(Xc, view.K, view.dist)           # (k, 2) raw pixels
+        px = np.where(front[:, None] & np.isfinite(px), px, np.float32(-1e9))
+        nc = nrm @ R32.T                                           # (k, 3) unit normals, camera frame
+        cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(np.sqrt(np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
+        inside = front & (px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)
+        zb = surface_depth(v, f, cam)                              # (h, w) first-hit depth per pixel
+        # pixels whose 3x3 neighbourhood is all mesh: silhouette pixels mix in the background
+        interior = np.isfinite(zb)
+        if view.mask is not None:
+            interior &= view.mask
+        interior = cv2.erode(interior.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+        col = np.clip(np.rint(px[:, 0]), 0, w - 1).astype(np.int64)
+        row = np.clip(np.rint(px[:, 1]), 0, h - 1).astype(np.int64)
+        # depth at which the nearest pixel's own ray (camera z = 1) meets the texel's triangle
+        # plane n . x = c: the texel is not on that ray, so its own depth would carry the slope
+        if np.any(view.dist):
+            xn, yn = (q.astype(np.float32) for q in cam._normalised(col.astype(float), row.astype(float)))
+        else:
+            Ki = np.linalg.inv(view.K).astype(np.float32)
+            yn = Ki[1, 1] * row.astype(np.float32) + Ki[1, 2]
+            xn = Ki[0, 0] * col.astype(np.float32) + Ki[0, 1] * row.astype(np.float32) + Ki[0, 2]
+        n_cam = face_n @ view.R.T                                  # (m, 3)
+        c_cam = np.einsum("mc,mc->m", n_cam, view.to_cam(a_))      # (m,)
+        ncf = np.take(n_cam.astype(np.float32), tk, axis=0)        # (k, 3)
+        num = np.take(c_cam.astype(np.float32), tk)
+        den = ncf[:, 0] * xn + ncf[:, 1] * yn + ncf[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z_plane = np.where(np.abs(den) > 1e-6 * np.abs(num) / np.maximum(np.abs(z), 1e-30), num / den, z)
+        unoccluded = inside & (z_plane <= zb[row, col] + tol) & interior[row, col]
+        per_view.append((view, px, cos, inside, unoccluded))
+
+    flipped = False
+    all_cos = np.concatenate([c[u] for _, _, c, _, u in per_view])
+    if all_cos.size and np.median(all_cos) < 0:
+        flipped = True  # winding reversed: normals point into the head
+
+    k = len(chart_idx)
+    wsum = np.zeros(k, np.float32)                                 # per chart texel
+    acc = np.zeros((k, 3), np.float32)
+    weights, stats = {}, {"size_px": S, "size_source": "config" if config.size_px is not None else "auto",
+                          "chart_texels": int(k), "normals_flipped": flipped}
+    for view, px, cos, inside, unoccluded in per_view:
+        c = -cos if flipped else cos
+        ok = unoccluded & (c > config.min_cos)
+        cc = np.clip(c[ok], 0, 1)
+        wgt = (cc * cc if config.blend_power == 2 else cc ** config.blend_power).astype(np.float32)
+        sample = sample_bilinear(view.image_rgb.astype(np.float32), px[ok])   # float: no rounding
+        sample *= wgt[:, None]
+        acc[ok] += sample
+        wsum[ok] += wgt
+        wimg = np.zeros(S * S, np.float32)
+        wimg[chart_idx[ok]] = wgt
+        weights[view.name] = wimg.reshape(S, S)
+        stats[f"{view.name}_in_image_fraction"] = float(inside.mean()) if len(inside) else 0.0
+        stats[f"{view.name}_visible_fraction"] = float(ok.mean()) if len(ok) else 0.0
+    seen_k = wsum > 0
+    if not seen_k.any():
+        raise StageError("texturing", f"no texel of the {k} on the mesh is visible in any of "
+                         f"{len(views)} views (mesh behind the cameras or outside the images?)")
+    texture = np.zeros((S * S, 3), np.float32)
+    texture[chart_idx[seen_k]] = acc[seen_k] / wsum[seen_k, None]
+    texture = texture.reshape(S, S, 3)
+    seen = np.zeros(S * S, bool)
+    seen[chart_idx[seen_k]] = True
+    seen = seen.reshape(S, S)
+    if config.fill == "pushpull":
+        texture = push_pull_fill(texture, seen)
+    stats["seen_fraction_of_chart"] = float(seen[chart].mean())
+    stats["filled_texels_on_chart"] = int((chart & ~seen).sum())
+    return BakeResult(np.clip(np.rint(texture), 0, 255).astype(np.uint8), chart, seen, weights, stats)
+
+
+def auto_texture_size(vertices_left, faces, uvs, views, max_texel_px: float = 0.75) -> int:
+    """The texture size a bake needs: the smallest power of two in [256, 4096] at which the
+    median texel (area-weighted over the triangles in front of the camera) covers at most
+    ``max_texel_px`` pixels in the view that sees the surface largest.
+
+    Examples
+    --------
+    >>> K = np.array([[500.0, 0, 160], [0, 500, 120], [0, 0, 1]])
+    >>> v = np.array([[-60.0, -60, 500], [60, -60, 500], [60, 60, 500], [-60, 60, 500]])
+    >>> uv = np.array([[0.0, 0], [1, 0], [1, 1], [0, 1]])
+    >>> auto_texture_size(v, [[0, 1, 2], [0, 2, 3]], uv, [View(np.zeros((240, 320, 3), np.uint8), K)])
+    256
+    """
+    v, f = check_mesh(vertices_left, faces)
+    uv = _checks.as_array(uvs, "uvs", (len(v), 2))
+
+    def area(q):                                                   # (m, 3, 2) -> (m,)
+        return 0.5 * np.abs((q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1])
+                            - (q[:, 2, 0] - q[:, 0, 0]) * (q[:, 1, 1] - q[:, 0, 1]))
+
+    a_uv = area(uv[f])
+    best = 0.0
+    for view in views:
+        vc = view.to_cam(v)
+        ok = (vc[f, 2] > 0).all(1) & (a_uv > 1e-12)
+        if not ok.any():
+            continue
+        a_px = area(view.project(v)[f[ok]])
+        r = np.sqrt(a_px / a_uv[ok])                                # pixels per unit of UV
+        order = np.argsort(r, kind="stable")
+        cw = np.cumsum(a_uv[ok][order])
+        best = max(best, float(r[order][np.searchsorted(cw, 0.5 * cw[-1])]))
+    need = best / max_texel_px                                     # texels per unit of UV
+    return int(min(4096, max(256, 2 ** math.ceil(math.log2(max(need, 1.0))))))
+
+
+def _project_cam_f32(p_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(k, 3) float32 camera-frame points -> (k, 2) float32 raw pixels (OpenCV lens model)."""
+    if not np.any(dist):
+        z = p_cam[:, 2]
+        K = K.astype(np.float32)
+        return np.stack([K[0, 0] * p_cam[:, 0] / z + K[0, 1] * p_cam[:, 1] / z + K[0, 2],
+                         K[1, 1] * p_cam[:, 1] / z + K[1, 2]], 1)
+    import cv2
+
+    out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
+                               np.zeros(3), K, np.asarray(dist, np.float64))
+    return out.reshape(-1, 2).astype(np.float32)
+
+
+def _bilinear(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """(k, 2) OpenCV pixel positions -> (k, 3) float64 bilinear samples (border replicated);
+    :func:`workbench.render.rendering.sample_bilinear`."""
+    from workbench.render.rendering import sample_bilinear
+
+    return sample_bilinear(image_rgb, px).astype(np.float64)
+
+
+def push_pull_fill(image, known) -> np.ndarray:
+    """Fill unknown pixels from known ones by a push-pull (pull-push) pyramid.
+
+    Known pixels are averaged down a 2x2 pyramid (weights carried along), and each level's
+    unknown pixels take the bilinearly upsampled coarser level; known pixels are unchanged.
+
+    Parameters
+    ----------
+    image : (h, w, c) or (h, w) float
+    known : (h, w) bool
+
+    Returns
+    -------
+    (h, w, c) or (h, w) float32, equal to ``image`` where ``known``
+
+    Examples
+    --------
+    >>> img = np.zeros((4, 4)); img[0, 0] = 8.0
+    >>> k = np.zeros((4, 4), bool); k[0, 0] = True
+    >>> float(push_pull_fill(img, k).min())
+    8.0
+    """
+    import cv2
+
+    img = np.asarray(image, np.float32)
+    squeeze = img.ndim == 2
+    if squeeze:
+        img = img[:, :, None]
+    m = np.asarray(known, bool)
+    if m.shape != img.shape[:2]:
+        raise ValueError(f"known must have shape {img.shape[:2]}; got {m.shape}")
+    if not m.any():
+        raise ValueError("known must mark at least one pixel; got none")
+    nc = img.shape[2]
+    # pull: weighted 2x2 sums; colour and weight travel together as the last channel
+    cw = np.concatenate([img * m[:, :, None], m[:, :, None].astype(np.float32)], axis=2)
+    levels = [cw]
+    while max(levels[-1].shape[:2]) > 1:
+        c = levels[-1]
+        h, w = c.shape[:2]
+        if h % 2 or w % 2:
+            c = np.pad(c, ((0, h % 2), (0, w % 2), (0, 0)))
+        q = c[0::2, 0::2] + c[1::2, 0::2]                         # strided adds beat a 5-D sum
+        q += c[0::2, 1::2]
+        q += c[1::2, 1::2]
+        levels.append(q)
+    # push: from the coarsest, fill where a level has no weight
+    c = levels[-1]
+    filled = c[:, :, :nc] / np.maximum(c[:, :, nc:], 1e-30)
+    for level, c in reversed(list(enumerate(levels[:-1]))):
+        h, w = c.shape[:2]
+        up = cv2.resize(filled, (2 * filled.shape[1], 2 * filled.shape[0]), interpolation=cv2.INTER_LINEAR)
+        up = up.reshape(2 * filled.shape[0], 2 * filled.shape[1], -1)[:h, :w]
+        if level == 0:                # weights 0 or 1 here: the known pixels are kept as they are
+            filled = up
+            break
+        wt = c[:, :, nc:]
+        mean = c[:, :, :nc] / np.maximum(wt, 1e-30)
+        alpha = np.minimum(wt, 1.0)   # a level's pixel with any full weight is kept
+        filled = alpha * mean + (1 - alpha) * up
+    out = np.where(m[:, :, None], img, filled)
+    return out[:, :, 0] if squeeze else out
+
+
+# ----------------------------------------------------------------------------- high level
+
+
+def left_view(capture, mask=None) -> View:
+    """The left camera of a :class:`workbench.io.Capture` as a :class:`View` (lens distortion
+    from ``calib.dist_left``: the image stays raw)."""
+    return View(capture.left_rgb, capture.calib.K_left, name="left", mask=_raw_mask(mask, capture.left_rgb),
+                dist=capture.calib.dist_left)
+
+
+def right_view(capture, R=None, t=None, mask=None) -> View:
+    """The right camera of a capture; ``R``, ``t`` (``X_right = R X_left + t``) default to calib.
+
+    Rigs with a known pose carry them in ``calib.json``. For general rigs pass the stereo
+    stage's estimate with ``t`` scaled to the mesh unit; without it a ValueError says so.
+    """
+    calib = capture.calib
+    if R is None or t is None:
+        if calib.R_right_from_left is None:
+            raise ValueError(f"{capture.path}: rig {calib.rig!r} has no right-camera pose in calib.json; "
+                             "pass R and t (X_right = R X_left + t, mesh units) from the stereo stage")
+        R, t = calib.R_right_from_left, calib.t_right_from_left_mm
+    return View(capture.right_rgb, calib.K_right, np.asarray(R, float), np.asarray(t, float), name="right",
+                mask=_raw_mask(mask, capture.right_rgb), dist=calib.dist_right)
+
+
+def _raw_mask(mask, image):
+    """A mask to sample the raw image through, or None when it is absent or on another pixel
+    grid (a working image of another size cannot be used as is)."""
+    if mask is None:
+        return None
+    m = np.asarray(mask, bool)
+    return m if m.shape == image.shape[:2] else None
+
+
+def texture_mesh(vertices_left, faces, views, template=None, config: TextureConfig = TextureConfig()
+                 ) -> TexturedMesh:
+    """UV layout plus bake: the one call the reconstruct pipeline needs.
+
+    Parameters
+    ----------
+    vertices_left : (n, 3) float, left-camera frame
+    faces : (m, 3) int
+    views : sequence of View, e.g. ``[left_view(capture)]`` or with ``right_view(capture)``
+    template : Template, optional; its UVs are used when the connectivity is the template's
+    config : TextureConfig
+
+    Returns
+    -------
+    TexturedMesh
+        With ``vertex_map`` the identity for template meshes (vertex order preserved).
+    """
+    lay = uv_layout(vertices_left, faces, template)
+    bake = bake_texture(lay.vertices, lay.faces, lay.uvs, views, config)
+    return TexturedMesh(lay.vertices, lay.faces, lay.uvs, bake.texture_rgb, lay.vertex_map, lay.source, bake)
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+def render_textured(vertices_left, faces, uvs, texture_rgb, view: View) -> tuple[np.ndarray, np.ndarray]:
+    """Render a textured mesh (unshaded) into a view's image grid.
+
+    Returns ``(rgb (h, w, 3) float64 in 0..255, coverage (h, w) bool)``: one ray per pixel
+    centre (lens distortion included), the UV of the hit point from its barycentrics
+    (perspective-correct) and a bilinear texture lookup with texel centres at (j + 0.5) / S.
+    """
+    from workbench.render.rendering import sample_bilinear, visible_surface
+
+    v, f = check_mesh(vertices_left, faces)
+    uv = _checks.as_array(uvs, "uvs", (len(v), 2))
+    tex = np.asarray(texture_rgb)
+    h, w = view.image_rgb.shape[:2]
+    hits = visible_surface(v, f, view.camera)
+    cov = hits.triangle_ids >= 0
+    fk = f[hits.triangle_ids[cov]]
+    uvk = np.einsum("kj,kjc->kc", hits.barycentric[cov], uv[fk])
+    S_h, S_w = tex.shape[:2]
+    out = np.zeros((h, w, 3))
+    out[cov] = sample_bilinear(tex.astype(np.float32), uvk * [S_w, S_h] - 0.5)
+    return out, cov
+
+
+def photometric_error(vertices_left, faces, uvs, texture_rgb, view: View, mask=None,
+                      erode_px: int = 2) -> dict:
+    """Mean / median absolute RGB error (grey levels) of the textured mesh rendered into ``view``.
+
+    Compared on pixels the mesh covers, eroded by ``erode_px`` (silhouette pixels mix face and
+    background), and within ``mask`` (h, w) bool if given (e.g. a face mask).
+    """
+    import cv2
+
+    ren, cov = render_textured(vertices_left, faces, uvs, texture_rgb, view)
+    m = cov
+    if erode_px > 0:
+        k = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
+        m = cv2.erode(cov.astype(np.uint8), k).astype(bool)
+    if mask is not None:
+        m = m & np.asarray(mask, bool)
+    if not m.any():
+        return {"pixels": 0, "mean_abs": float("nan"), "median_abs": float("nan")}
+    err = np.abs(ren[m] - view.image_rgb[m].astype(np.float64)).mean(1)
+    return {"pixels": int(m.sum()), "mean_abs": float(err.mean()), "median_abs": float(np.median(err)),
+            "p95_abs": float(np.percentile(err, 95))}
+
+
+# ----------------------------------------------------------------------------- OBJ
+
+
+def obj_text(vertices, faces, uvs, mtl_name: str = "face.mtl", material: str = "face") -> str:
+    """The text of a textured OBJ: ``v``, ``vt`` (v flipped to OBJ's bottom-left origin), ``f v/vt``.
+
+    Vertex ``i`` is the ``i``-th ``v`` line and the ``i``-th ``vt`` line (order preserved).
+    """
+    v, f = check_mesh(vertices, faces)
+    uv = _checks.as_array(uvs, "uvs", (len(v), 2))
+    lines = ["# workbench textured face mesh; units as the vertices (mm); vt v-up (OBJ)",
+             f"mtllib {mtl_name}", f"usemtl {material}"]
+    lines += [f"v {a:.6f} {b:.6f} {c:.6f}" for a, b, c in v]
+    lines += [f"vt {a:.6f} {1.0 - b:.6f}" for a, b in uv]
+    lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f + 1]
+    return "\n".join(lines) + "\n"
+
+
+def mtl_text(texture_name: str = "face_texture.png", material: str = "face") -> str:
+    """The text of the MTL file naming the texture as diffuse map."""
+    return (f"newmtl {material}\nKa 1.000 1.000 1.000\nKd 1.000 1.000 1.000\nKs 0.000 0.000 0.000\n"
+            f"d 1.0\nillum 1\nmap_Kd {texture_name}\n")
+
+
+def write_textured_obj(out_dir, vertices, faces, uvs, texture_rgb) -> dict:
+    """Write ``face.obj``, ``face.mtl`` and ``face_texture.png`` into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+    vertices : (n, 3) float, kept in order (``v`` line i = vertex i)
+    faces : (m, 3) int, 0-based (written 1-based)
+    uvs : (n, 2) float, v DOWN (written as OBJ's ``1 - v``)
+    texture_rgb : (h, w, 3) uint8
+
+    Returns
+    -------
+    dict of name -> Path of the three files
+    """
+    from workbench import io
+
+    tex = np.asarray(texture_rgb)
+    if tex.ndim != 3 or tex.shape[2] != 3 or tex.dtype != np.uint8:
+        raise ValueError(f"texture_rgb must be (h, w, 3) uint8; got shape {tex.shape}, dtype {tex.dtype}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"obj": out / "face.obj", "mtl": out / "face.mtl", "texture": out / "face_texture.png"}
+    text = obj_text(vertices, faces, uvs)
+    io.write_image_rgb(paths["texture"], tex)
+    io.write_text(paths["mtl"], mtl_text())
+    io.write_text(paths["obj"], text)
+    return paths
+
+
+def texture_reconstruction(out_dir, rec, capture, config: TextureConfig = TextureConfig(),
+                           blend_right: bool = True) -> TexturedMesh:
+    """Texture a reconstruction and write ``face.obj``, ``face.mtl``, ``face_texture.png``.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+    rec : workbench.fit.reconstruct.Reconstruction
+        Uses ``rec.vertices_cam_mm`` (left camera frame) and ``rec.template``.
+    capture : workbench.io.Capture
+    config : TextureConfig
+    blend_right : bool
+        Also blend the right view (rigs whose pose is in calib.json; general rigs stay
+        left-only). The images are sampled raw, through the calibration's lens distortion. Measured on a synthetic rig with a held-out third camera (yaw ~15 deg):
+        mean abs error 1.80 -> 1.58 grey levels with exact geometry, 4.46 -> 3.03 with a mis-fitted
+        mesh; the price is a softer texture in the left view itself (1.04 -> 1.54).
+
+    Returns
+    -------
+    TexturedMesh
+    """
+    sparse = rec.sparse
+    views = [left_view(capture, mask=sparse.skin_left.mask)]
+    if blend_right and capture.calib.R_right_from_left is not None:
+        views.append(right_view(capture, mask=sparse.skin_right.mask))
+    tm = texture_mesh(rec.vertices_cam_mm, rec.template.faces, views, rec.template, config)
+    write_textured_obj(out_dir, tm.vertices, tm.faces, tm.uvs, tm.texture_rgb)
+    return tm
