@@ -17,11 +17,7 @@ PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 
 
 def _load(name):
-    spec = importlib.util.spec_from_file_location(f"pipeline_{name}", PIPELINES / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return importlib.import_module(f"workbench.cli.{name}")
 
 
 @pytest.fixture

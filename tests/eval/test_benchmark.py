@@ -25,10 +25,7 @@ CONFIG = bm.BenchmarkConfig(texture=False)
 
 
 def _pipeline():
-    spec = importlib.util.spec_from_file_location("pipeline_benchmark", REPO / "pipelines" / "benchmark.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return importlib.import_module("workbench.cli.benchmark")
 
 
 @pytest.fixture(scope="module")

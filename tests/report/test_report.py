@@ -261,7 +261,7 @@ def test_reconstruct_report_pngs_are_byte_identical_run_after_run(repo_root, tmp
     import hashlib
     import os
 
-    script = ("import sys; from pathlib import Path; sys.path.insert(0, 'pipelines'); import reconstruct; "
+    script = ("import sys; from pathlib import Path; from workbench.cli import reconstruct; "
               "reconstruct.run(Path(sys.argv[1]), Path(sys.argv[2]))")
     capture = repo_root / "samples" / "sample_capture" / "capture"
     digests = []

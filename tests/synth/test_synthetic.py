@@ -20,10 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _load_make_sample():
-    spec = importlib.util.spec_from_file_location("make_sample", REPO / "pipelines" / "make_sample.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return importlib.import_module("workbench.cli.make_sample")
 
 
 @pytest.fixture(scope="module")
@@ -309,10 +306,7 @@ def _build(conditions=sy.CaptureConditions(), rig="parallel", **kw):
 
 
 def _load_pipeline(name):
-    spec = importlib.util.spec_from_file_location(name, REPO / "pipelines" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return importlib.import_module(f"workbench.cli.{name}")
 
 
 @pytest.fixture(scope="module")

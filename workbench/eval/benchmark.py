@@ -275,11 +275,10 @@ def _reconstruct_variants(capture_dir: Path, config: BenchmarkConfig):
 
 
 def _texture(rec, capture):
-    """The texture of pipelines/reconstruct.py (left view, template UVs), computed, not written."""
+    """The texture of ``reconstruct`` (both views where the rig has a pose, skin masks), computed, not written."""
     from workbench.texture import texturing
 
-    return texturing.texture_mesh(rec.vertices_cam_mm, rec.template.faces, [texturing.left_view(capture)],
-                                  rec.template)
+    return texturing.texture_reconstruction(rec, capture)
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,6 +12,7 @@ a neck, hair or a skin-coloured board beside the face change the box.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -69,6 +70,40 @@ def _outline(template: Template) -> np.ndarray:
     e = np.sort(np.concatenate([template.faces[:, [0, 1]], template.faces[:, [1, 2]], template.faces[:, [2, 0]]]), 1)
     u, c = np.unique(e, axis=0, return_counts=True)
     return np.unique(u[c == 1])
+
+
+def _has_landmarks(capture_dir: Path) -> bool:
+    capture_dir = Path(capture_dir)
+    if not (capture_dir / "calib.json").exists() and (capture_dir / "capture").is_dir():
+        capture_dir = capture_dir / "capture"
+    return (capture_dir / "landmarks.json").is_file()
+
+
+def read_capture_landmarks(capture_dir, landmarks: str | None = None):
+    """(Capture, AutoLandmarks or None): a capture folder with its five key points.
+
+    ``landmarks``: "file" (the capture's landmarks.json), "auto" (found in both images,
+    :mod:`workbench.fit.landmarks_auto`; needs ``pip install 'workbench[auto]'``) or None (file
+    when the capture has one, else auto). The ImportError of a missing extra names it.
+    """
+    from workbench import io
+
+    capture_dir = Path(capture_dir)
+    missing = landmarks is None and not _has_landmarks(capture_dir)
+    landmarks = ("auto" if missing else "file") if landmarks is None else landmarks
+    if landmarks == "file":
+        return io.read_capture(capture_dir), None
+    if landmarks != "auto":
+        raise ValueError(f"landmarks must be one of ['auto', 'file'] or None; got {landmarks!r}")
+    from workbench.fit.landmarks_auto import read_capture_auto
+
+    try:
+        return read_capture_auto(capture_dir)
+    except ImportError as exc:
+        if missing:
+            raise ImportError(f"{capture_dir} has no landmarks.json, so the five key points must be found "
+                              f"automatically, and {exc}") from exc
+        raise
 
 
 def align_template(template: Template, capture: Capture, sparse: SparseResult,

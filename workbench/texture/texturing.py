@@ -871,13 +871,15 @@ def write_textured_obj(out_dir, vertices, faces, uvs, texture_rgb) -> dict:
     return paths
 
 
-def texture_reconstruction(out_dir, rec, capture, config: TextureConfig = TextureConfig(),
+def texture_reconstruction(rec, capture, config: TextureConfig = TextureConfig(),
                            blend_right: bool = True) -> TexturedMesh:
-    """Texture a reconstruction and write ``face.obj``, ``face.mtl``, ``face_texture.png``.
+    """The texture of a reconstruction, in memory: what ``reconstruct`` and the benchmark bake.
+
+    The skin masks of both views limit the bake; the pipeline writes the result with
+    :func:`write_textured_obj` (``face.obj``, ``face.mtl``, ``face_texture.png``).
 
     Parameters
     ----------
-    out_dir : str or Path
     rec : workbench.fit.reconstruct.Reconstruction
         Uses ``rec.vertices_cam_mm`` (left camera frame) and ``rec.template``.
     capture : workbench.io.Capture
@@ -896,6 +898,4 @@ def texture_reconstruction(out_dir, rec, capture, config: TextureConfig = Textur
     views = [left_view(capture, mask=sparse.skin_left.mask)]
     if blend_right and capture.calib.R_right_from_left is not None:
         views.append(right_view(capture, mask=sparse.skin_right.mask))
-    tm = texture_mesh(rec.vertices_cam_mm, rec.template.faces, views, rec.template, config)
-    write_textured_obj(out_dir, tm.vertices, tm.faces, tm.uvs, tm.texture_rgb)
-    return tm
+    return texture_mesh(rec.vertices_cam_mm, rec.template.faces, views, rec.template, config)

@@ -1,0 +1,162 @@
+"""Measure the stereo front end on the dev data and print a table (issue 3).
+
+    python pipelines/measure_stereo.py [--data /work/shared/data/stereo_dev]
+
+For each capture and each matcher (svd, relaxation, and the reference baseline sift = OpenCV
+SIFT + Lowe ratio test, all followed by the same verification and depth code):
+verified matches; fraction within 1.5 px of the true correspondence (left pixel
+back-projected with gt/depth_left.png, moved by the true R, t, projected with K_right);
+median distance of the sparse points to gt/mesh.ply (general rigs: the unit-baseline cloud
+is scaled by the TRUE baseline first; "best-scale" additionally fits one scale factor,
+which is what the alignment stage will do); skin IoU against gt/mask_*.png; seconds per
+stage. Then the SVD matching time at 500 x 500 corners and how both matchers' time grows
+from 250 to 2000 corners. Runs single-threaded (BLAS threads = 1), as the targets are
+for one core.
+"""
+from __future__ import annotations
+
+from workbench.cli._paths import REPO
+
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+from workbench import io
+from workbench.stereo import corners
+from workbench.eval import evaluation
+from workbench.stereo import matching
+from workbench.stereo import segmentation
+from workbench.stereo import two_view as stereo
+from workbench.types import StageError
+
+DEFAULT_DATA = REPO.parent / "shared" / "data" / "stereo_dev"
+MATCHERS = ("svd", "relaxation", "sift")
+
+
+def _best_scale_distance(gt, result) -> float:
+    """Median surface distance after scaling the cloud by the one factor that best fits depth."""
+    Z, _ = evaluation._bilinear(gt.depth_left_mm, result.uv_left_px)
+    s = np.median(Z / result.points_cam[:, 2])
+    return float(np.median(evaluation.surface_distance_mm(gt, result.points_cam * s)))
+
+
+def measure_captures(data: Path) -> list[dict]:
+    import cv2
+
+    cv2.setNumThreads(1)
+    rows = []
+    for subject in sorted(p for p in data.iterdir() if (p / "capture").is_dir()):
+        cap = io.read_capture(subject)
+        gt = evaluation.read_ground_truth(subject)
+        for method in MATCHERS:
+            cfg = stereo.StereoConfig(matching=dataclasses.replace(matching.MatchingConfig(), method=method))
+            t = time.perf_counter()
+            try:
+                res = stereo.reconstruct_sparse(cap, cfg)
+            except StageError as exc:
+                rows.append({"subject": subject.name, "rig": cap.calib.rig, "matcher": method, "error": str(exc)})
+                continue
+            total = time.perf_counter() - t
+            m = evaluation.stereo_metrics(gt, res)
+            m["best_scale_surface_mm"] = (m["median_surface_mm"] if res.metric else _best_scale_distance(gt, res))
+            rows.append({"subject": subject.name, "rig": cap.calib.rig, "matcher": method, **m,
+                         "timings_s": res.timings_s, "total_s": total})
+    return rows
+
+
+def _corner_set(subject: Path, n: int):
+    import cv2
+
+    cap = io.read_capture(subject)
+    cfg = corners.CornersConfig(max_corners=n, quality_level=1e-7, min_distance_px=2.0)
+    out = []
+    for img in (cap.left_rgb, cap.right_rgb):
+        g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        out += [g, corners.detect_corners(g, segmentation.segment_skin(img).mask, cfg).uv_px]
+    return cap, out
+
+
+def measure_scaling(subject: Path, sizes=(250, 500, 1000, 2000), repeats: int = 5) -> list[dict]:
+    rows = []
+    for n in sizes:
+        cap, (gl, cl, gr, cr) = _corner_set(subject, n)
+        shift = np.array([np.median(cr[:, 0]) - np.median(cl[:, 0]), 0.0])
+        for method in ("svd", "relaxation"):
+            cfg = dataclasses.replace(matching.MatchingConfig(), method=method)
+            ts = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                m = matching.match_corners(gl, gr, cl, cr, shift, cap.calib.rig == "parallel", cfg)
+                ts.append(time.perf_counter() - t)
+            rows.append({"n_left": len(cl), "n_right": len(cr), "matcher": method, "ms": 1e3 * min(ts),
+                         "matches": len(m.idx_left), "largest_block": m.largest_block, "n_blocks": m.n_blocks})
+    return rows
+
+
+def _fmt(v, spec):
+    return format(v, spec) if isinstance(v, (int, float)) and np.isfinite(v) else str(v)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="stereo_dev folder; default %(default)s")
+    args = p.parse_args(argv)
+    if not args.data.is_dir():
+        print(f"measure_stereo: data folder {args.data} does not exist", file=sys.stderr)
+        return 2
+    rows = measure_captures(args.data)
+    hdr = (f"{'subject':<11}{'rig':<9}{'matcher':<11}{'matches':>8}{'<=1.5px':>9}{'med px':>8}"
+           f"{'surf mm':>9}{'bestsc mm':>10}{'IoU L/R':>12}{'seg s':>7}{'corn s':>7}{'match s':>8}"
+           f"{'verif s':>8}{'depth s':>8}{'total s':>8}")
+    print("Per capture (general rigs: cloud scaled by the TRUE baseline for 'surf mm'; 'bestsc mm' fits one scale)")
+    print(hdr)
+    for r in rows:
+        if "error" in r:
+            print(f"{r['subject']:<11}{r['rig']:<9}{r['matcher']:<11}  FAILED: {r['error']}")
+            continue
+        t = r["timings_s"]
+        corn = t.get("corners", 0.0)
+        mt = t.get("matching", t.get("features_and_matching", 0.0))
+        print(f"{r['subject']:<11}{r['rig']:<9}{r['matcher']:<11}{r['verified_matches']:>8}"
+              f"{100 * r['frac_within_px']:>8.1f}%{r['median_match_error_px']:>8.3f}{r['median_surface_mm']:>9.3f}"
+              f"{r['best_scale_surface_mm']:>10.3f}{r['iou_left']:>7.3f}/{r['iou_right']:.3f}"
+              f"{t.get('segmentation', 0):>7.3f}{corn:>7.3f}{mt:>8.3f}{t.get('verification', 0):>8.3f}"
+              f"{t.get('depth', 0):>8.3f}{r['total_s']:>8.3f}")
+    print("\nMedian over captures (targets: matches >= 400, >= 98 % within 1.5 px, parallel surf <= 1.0 mm, IoU >= 0.9)")
+    for method in MATCHERS:
+        ok = [r for r in rows if r["matcher"] == method and "error" not in r]
+        if not ok:
+            print(f"{method:<11} all failed")
+            continue
+        par = [r["median_surface_mm"] for r in ok if r["rig"] == "parallel"]
+        gen = [r["median_surface_mm"] for r in ok if r["rig"] == "general"]
+        gen_bs = [r["best_scale_surface_mm"] for r in ok if r["rig"] == "general"]
+        print(f"{method:<11} matches {np.median([r['verified_matches'] for r in ok]):>6.0f}  "
+              f"within 1.5 px {100 * np.median([r['frac_within_px'] for r in ok]):5.1f} %  "
+              f"surf parallel {_fmt(np.median(par) if par else np.nan, '.3f')} mm  "
+              f"general {_fmt(np.median(gen) if gen else np.nan, '.2f')} mm (best scale "
+              f"{_fmt(np.median(gen_bs) if gen_bs else np.nan, '.3f')})  "
+              f"IoU {np.median([r['iou_left'] for r in ok] + [r['iou_right'] for r in ok]):.3f}  "
+              f"total {np.median([r['total_s'] for r in ok]):.3f} s  failed {sum(1 for r in rows if r['matcher'] == method) - len(ok)}")
+    subject = args.data / "subject_04"
+    print(f"\nMatching time vs corners per image ({subject.name}, one core, best of 5; NCC + gating + matcher + "
+          "sub-pixel refinement)")
+    print(f"{'n_left':>7}{'n_right':>8}  {'matcher':<11}{'ms':>8}{'matches':>9}  {'blocks (largest)':<20}")
+    for r in measure_scaling(subject):
+        print(f"{r['n_left']:>7}{r['n_right']:>8}  {r['matcher']:<11}{r['ms']:>8.1f}{r['matches']:>9}  "
+              f"{r['n_blocks']} ({r['largest_block'][0]}x{r['largest_block'][1]})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
