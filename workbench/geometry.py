@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["edges", "edges_with_counts", "interior_edge_face_pairs", "boundary_vertices", "vertex_adjacency",
+__all__ = ["cross_rows", "edges", "edges_with_counts", "interior_edge_face_pairs", "boundary_vertices", "vertex_adjacency",
            "face_normals", "vertex_normals", "Similarity3", "umeyama", "as_arrays", "to_open3d", "from_open3d",
            "to_open3d_points", "from_open3d_points"]
 
@@ -89,7 +89,7 @@ def vertex_adjacency(n: int, faces: np.ndarray):
 # ----------------------------------------------------------------------------- normals
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (k, 3) arrays; np.cross costs more than the product on small k."""
     return np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
                             a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
@@ -100,7 +100,7 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray, degenerate: float = 0.
     """(m, 3) unit face normals; a zero-area face gets ``degenerate`` (0, or NaN to flag it)."""
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
-    fn = _cross_rows(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |.| = 2 area
+    fn = cross_rows(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |.| = 2 area
     length = np.linalg.norm(fn, axis=1, keepdims=True)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(length > 0, fn / np.where(length > 0, length, 1.0), degenerate)
@@ -114,11 +114,11 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
-    fn = _cross_rows(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), 2 x area
-    n = np.zeros_like(v)
-    for k in range(3):
-        for d in range(3):  # bincount: the same sums as np.add.at, several times faster
-            n[:, d] += np.bincount(f[:, k], weights=fn[:, d], minlength=len(v))
+    fn = cross_rows(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), 2 x area
+    idx = f.T.ravel()                                                   # (3m,) corner 0 of every face, then 1, 2
+    w = np.tile(fn, (3, 1))                                             # (3m, 3)
+    # bincount adds in input order: the same sums, bit for bit, as np.add.at over corners 0, 1, 2, and faster
+    n = np.column_stack([np.bincount(idx, weights=w[:, d], minlength=len(v)) for d in range(3)])
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
@@ -133,6 +133,9 @@ class Similarity3:
     scale: float
     R: np.ndarray
     t: np.ndarray
+
+    def __iter__(self):  # s, R, t = umeyama(...)
+        return iter((self.scale, self.R, self.t))
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> Similarity3:

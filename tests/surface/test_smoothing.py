@@ -1,5 +1,7 @@
 """Tests for workbench.surface.smoothing: counts, shared connectivity across frames, UVs, errors."""
 import numpy as np
+
+from workbench import geometry
 import pytest
 
 pytest.importorskip("pymeshlab")
@@ -21,7 +23,7 @@ def grid(k=4):
 
 
 def n_edges(faces):
-    return len(smoothing.edges_of(faces))
+    return len(geometry.edges(faces))
 
 
 @pytest.mark.parametrize("method", smoothing.METHODS)
@@ -93,7 +95,7 @@ def test_loop_moves_original_vertices():
 
 
 def edge_midpoints_sorted(uvs, faces):
-    mids = uvs[smoothing.edges_of(faces)].mean(axis=1)             # (e, 2)
+    mids = uvs[geometry.edges(faces)].mean(axis=1)             # (e, 2)
     return mids[np.lexsort(mids.T[::-1])]
 
 

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.geometry import vertex_normals
+
 from workbench import _checks
 
 _GLB_MAGIC = 0x46546C67          # b"glTF" little-endian
@@ -168,7 +170,7 @@ def glb_bytes(vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None
         normals = _checks.as_array(normals, "normals", (n, 3))
 
     pos_m = (vertices @ rot.T) * scale                              # (n, 3) metres, glTF frame
-    base_normals = _vertex_normals(pos_m, faces)                    # (n, 3) unit
+    base_normals = vertex_normals(pos_m, faces)                    # (n, 3) unit
     nrm = base_normals if normals is None else _unit(normals @ rot.T)
 
     builder = _Builder()
@@ -193,7 +195,7 @@ def glb_bytes(vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None
         delta = tgt_m.astype(np.float32) - pos_m.astype(np.float32)
         entry = {"POSITION": builder.accessor(delta, "VEC3", _ARRAY_BUFFER, True)}
         if morph_normals:
-            dn = (_vertex_normals(tgt_m, faces) - base_normals).astype(np.float32)
+            dn = (vertex_normals(tgt_m, faces) - base_normals).astype(np.float32)
             entry["NORMAL"] = builder.accessor(dn, "VEC3", _ARRAY_BUFFER, True)
         gltf_targets.append(entry)
 
@@ -401,16 +403,6 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
     length = np.linalg.norm(vectors, axis=1, keepdims=True)        # (n, 1)
     out = np.where(length > 1e-12, vectors / np.maximum(length, 1e-300), [0.0, 0.0, 1.0])
     return out
-
-
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals, (n, 3) unit."""
-    tri = vertices[faces]                                           # (m, 3, 3)
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (m, 3), |.| = 2 area
-    acc = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(acc, faces[:, k], face_n)
-    return _unit(acc)
 
 
 def _encode_png(texture_rgb: np.ndarray) -> bytes:

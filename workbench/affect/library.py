@@ -47,6 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.geometry import boundary_vertices, vertex_adjacency
+
 from workbench import _checks
 from workbench.fit.template import MESHES_DIR, REGION_NAMES
 from workbench.types import StageError
@@ -473,12 +475,7 @@ def _check_pair(source_neutral, source_target, target_neutral, faces):
 
 
 def _neighbours(faces: np.ndarray, n: int):
-    import scipy.sparse as sp
-
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(e) * 2), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), (n, n)).tocsr()
-    A.data[:] = 1.0
-    return A
+    return vertex_adjacency(n, faces)
 
 
 def region_dimensions(vertices, labels) -> np.ndarray:
@@ -553,10 +550,7 @@ def _frames(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def rim_vertices(faces, n: int) -> np.ndarray:
     """Sorted vertices on boundary edges (edges with one face)."""
-    f = np.asarray(faces, np.int64)
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    u, c = np.unique(e, axis=0, return_counts=True)
-    return np.unique(u[c == 1])
+    return boundary_vertices(faces)
 
 
 def deformation_transfer(source_neutral, source_target, target_neutral, faces, anchors=None,

@@ -39,6 +39,8 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from workbench.geometry import umeyama
+
 from workbench import _checks
 from workbench.fit.reconstruct import build_config
 from workbench.types import StageError
@@ -303,17 +305,6 @@ def _read_truth(subject_dir: Path) -> _Truth:
 # ============================================================================ evaluation
 
 
-def _umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares (s, R, t) with dst ~ s R src + t (Umeyama 1991); src, dst (n, 3)."""
-    cs, cd = src.mean(0), dst.mean(0)
-    a, b = src - cs, dst - cd
-    U, S, Vt = np.linalg.svd(b.T @ a / len(src))  # (3, 3) cross-covariance
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    s = float(np.trace(np.diag(S) @ D) / np.mean(np.sum(a * a, 1))) if with_scale else 1.0
-    return s, R, cd - s * R @ cs
-
-
 def _stats(d: np.ndarray) -> dict:
     d = np.asarray(d, float)
     if d.size == 0:
@@ -359,7 +350,7 @@ def _sparse_errors(truth: _Truth, rec) -> dict:
 
     gv, gf = truth.gt.mesh_vertices_mm, truth.gt.mesh_faces
     pts = np.asarray(rec.points_cam_mm, float)
-    s, R, t = _umeyama(np.asarray(rec.landmarks_cam_mm, float), truth.five_points_mm, True)
+    s, R, t = umeyama(np.asarray(rec.landmarks_cam_mm, float), truth.five_points_mm, True)
     moved = align_scan_to_mesh(s * pts @ R.T + t, gv, gf, with_scale=True)
     return {"as_is": _stats(point_to_surface_mm(pts, gv, gf)),
             "similarity": _stats(point_to_surface_mm(moved, gv, gf))}
@@ -371,7 +362,7 @@ def _landmark_errors(truth: _Truth, rec) -> dict:
 
     pred = np.asarray(rec.vertices_cam_mm, float)[[rec.template.key_points[k] for k in KEY_POINT_NAMES]]
     d = np.linalg.norm(pred - truth.five_points_mm, axis=1)
-    s, R, t = _umeyama(pred, truth.five_points_mm, True)
+    s, R, t = umeyama(pred, truth.five_points_mm, True)
     d_sim = np.linalg.norm(s * pred @ R.T + t - truth.five_points_mm, axis=1)
     return {"as_is": {"mean": float(d.mean()), "max": float(d.max()),
                       "per_point": {k: float(v) for k, v in zip(KEY_POINT_NAMES, d)}},

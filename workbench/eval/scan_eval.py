@@ -8,21 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench.geometry import umeyama
+
 from workbench import _checks
 from workbench.surface.closest import MeshScene, point_to_surface_mm
 
 NOW_RADIUS_MM = 95.0
-
-
-def _umeyama(src, dst, with_scale):
-    cs, cd = src.mean(0), dst.mean(0)
-    a, b = src - cs, dst - cd
-    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
-    d = np.sign(np.linalg.det(U @ Vt))
-    D = np.diag([1, 1, d])
-    R = U @ D @ Vt
-    s = float(np.trace(np.diag(S) @ D) / np.mean(np.sum(a * a, 1))) if with_scale else 1.0
-    return s, R, cd - s * R @ cs
 
 
 def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray, with_scale: bool,
@@ -39,7 +30,7 @@ def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     scene = MeshScene(vertices, faces)
     x = np.asarray(scan, float).copy()
     if init_pairs is not None:
-        s0, R0, t0 = _umeyama(np.asarray(init_pairs[0], float), np.asarray(init_pairs[1], float), with_scale)
+        s0, R0, t0 = umeyama(np.asarray(init_pairs[0], float), np.asarray(init_pairs[1], float), with_scale)
         x = s0 * x @ R0.T + t0
         with_scale = False
     prev = np.inf
@@ -47,7 +38,7 @@ def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray
         y = scene.closest(x).points
         d = np.linalg.norm(x - y, axis=1)
         keep = d <= np.quantile(d, trim)
-        s, R, t = _umeyama(x[keep], y[keep], with_scale)
+        s, R, t = umeyama(x[keep], y[keep], with_scale)
         x = s * x @ R.T + t
         err = float(np.mean(d[keep]))
         if abs(prev - err) < 1e-5:

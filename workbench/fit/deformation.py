@@ -20,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from workbench.geometry import cross_rows, face_normals, vertex_adjacency, vertex_normals
 import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
@@ -84,35 +86,9 @@ class FitResult:
     vertices_neutral_cam: np.ndarray | None = None    # the face with that expression taken out
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (k, 3) arrays; np.cross costs more than the product on small k."""
-    return np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-                            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
-
-
-def _face_normals(verts: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """(k, 3) unit normals of the triangles ``tri`` (k, 3) vertex indices."""
-    fn = _cross(verts[tri[:, 1]] - verts[tri[:, 0]], verts[tri[:, 2]] - verts[tri[:, 0]])
-    return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) area-weighted unit vertex normals (outward for counter-clockwise faces)."""
-    v = np.asarray(vertices, float)
-    fn = _cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])  # (f, 3), 2 x area
-    n = np.zeros_like(v)
-    for k in range(3):
-        for d in range(3):  # bincount: the same sums as np.add.at, several times faster
-            n[:, d] += np.bincount(faces[:, k], weights=fn[:, d], minlength=len(v))
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
 def uniform_laplacian(n: int, faces: np.ndarray) -> sp.csr_matrix:
     """(n, n) graph Laplacian L = I - D^-1 A of the mesh edges."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), (n, n)).tocsr()
-    A.data[:] = 1.0
+    A = vertex_adjacency(n, faces)
     deg = np.asarray(A.sum(1)).ravel()
     return (sp.eye(n) - sp.diags(1.0 / np.maximum(deg, 1)) @ A).tocsr()
 
@@ -216,9 +192,9 @@ def _landmark_rows(template: Template, D, kp_idx, offsets, T: Similarity, landma
     c = T.inverse_apply(landmarks_cam)                                   # (5, 3) template frame
     ray = T.R.T @ (landmarks_cam / np.linalg.norm(landmarks_cam, axis=1, keepdims=True)).T  # (3, 5)
     ray = ray.T
-    u1 = _cross(ray, np.broadcast_to([0.0, 0.0, 1.0], ray.shape))
+    u1 = cross_rows(ray, np.broadcast_to([0.0, 0.0, 1.0], ray.shape))
     u1 /= np.maximum(np.linalg.norm(u1, axis=1, keepdims=True), 1e-12)
-    u2 = _cross(ray, u1)
+    u2 = cross_rows(ray, u1)
     idx = np.r_[kp_idx, kp_idx]
     normals = np.vstack([u1, u2])
     return D[idx], template.vertices_mm[idx] + offsets[idx], np.vstack([c, c]), normals, config.landmark_weight
@@ -245,7 +221,7 @@ def _refine_similarity_point_to_plane(T: Similarity, src, n_t, dst, kp_src, kp_d
         n = n_t @ R.T
         r = np.sum(n * (q + t - dst), axis=1)
         # d/domega: n . (omega x q) = (q x n) . omega ; d/dt: n ; d/dlog s: n . q
-        J = np.column_stack([_cross(q, n), n, np.sum(n * q, axis=1)])
+        J = np.column_stack([cross_rows(q, n), n, np.sum(n * q, axis=1)])
         if not config.refine_scale:
             J[:, 6] = 0.0
         rows, rhs = [J], [-r]
@@ -300,7 +276,7 @@ def _surface_round(template: Template, D, prior, alpha, offsets, T, P, kp_idx, l
     x, fid, bary = _closest_on_mesh(verts, faces, pts)
     r3 = pts - x
     d = np.linalg.norm(r3, axis=1)
-    fn = _face_normals(verts, faces[fid])
+    fn = face_normals(verts, faces[fid])
     along = np.abs(np.sum(fn * r3, axis=1))
     keep = d < config.surface_gate_mm
     inside = keep & (along >= 0.8 * d)         # corner over the surface: point-to-plane
@@ -340,7 +316,7 @@ def _surface_round(template: Template, D, prior, alpha, offsets, T, P, kp_idx, l
     verts = base + offsets
     # similarity from the same surface pairs (current closest points and their face normals)
     x, fid, bary = _closest_on_mesh(verts, faces, pts[inside])  # after the offsets
-    fn = _face_normals(verts, faces[fid])
+    fn = face_normals(verts, faces[fid])
     res = np.sum(fn * (pts[inside] - x), axis=1)
     stats = {"matched": m, "beyond_border": int(beyond.sum()), "rms_normal_mm": float(np.sqrt(np.mean(res ** 2))),
              "rms_mm": float(np.sqrt(np.mean(np.sum((pts[inside] - x) ** 2, axis=1))))}

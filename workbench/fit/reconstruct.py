@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench.geometry import boundary_vertices
+
 from workbench import log
 from workbench.fit.alignment import Similarity, box_scale, horn_similarity
 from workbench.fit.deformation import FitConfig, FitResult, fit_template
@@ -67,9 +69,7 @@ def build_config(matcher: str = "relaxation", fit: str = "fine", template: str =
 
 def _outline(template: Template) -> np.ndarray:
     """Boundary vertices of the template (its face oval)."""
-    e = np.sort(np.concatenate([template.faces[:, [0, 1]], template.faces[:, [1, 2]], template.faces[:, [2, 0]]]), 1)
-    u, c = np.unique(e, axis=0, return_counts=True)
-    return np.unique(u[c == 1])
+    return boundary_vertices(template.faces)
 
 
 def _has_landmarks(capture_dir: Path) -> bool:

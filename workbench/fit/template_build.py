@@ -11,6 +11,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+
+from workbench.geometry import vertex_adjacency
 from scipy.spatial import cKDTree
 
 from workbench.io import read_obj_mesh
@@ -90,9 +92,7 @@ def _label_vertices(v: np.ndarray, sets: dict) -> np.ndarray:
 def _neighbour_mean_operator(n: int, faces: np.ndarray):
     import scipy.sparse as sp
 
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), (n, n)).tocsr()
-    A.data[:] = 1.0
+    A = vertex_adjacency(n, faces)
     return sp.diags(1.0 / np.asarray(A.sum(1)).ravel()) @ A
 
 

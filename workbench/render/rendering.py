@@ -74,6 +74,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.geometry import vertex_normals
+
 from workbench import _checks
 
 VIEWS = ("front", "left30", "right30", "profile", "camera")
@@ -435,17 +437,6 @@ def _interp(bary: np.ndarray, corners: np.ndarray, table: np.ndarray) -> np.ndar
     return out
 
 
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) unit area-weighted vertex normals (zero for unused vertices)."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    fn = np.cross(b - a, c - a)  # (m, 3), |fn| = twice the area
-    vn = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
-
-
 class _MeshShader:
     """Everything needed to shade ray hits on one mesh for one camera."""
 
@@ -459,7 +450,7 @@ class _MeshShader:
         a, b, c = (v[f[:, k]] for k in range(3))
         fn = np.cross(b - a, c - a)
         self.face_n = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)  # (m, 3)
-        self.vert_n = _vertex_normals(v, f) if shading == "smooth" else None
+        self.vert_n = vertex_normals(v, f) if shading == "smooth" else None
         self.shading = shading
         R = cam.cam_from_world[:3, :3]
         lw = -(R.T @ np.asarray(LIGHT_DIR_CAM, float))

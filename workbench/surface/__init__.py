@@ -26,7 +26,6 @@ _EXPORTS = {
     "FairingResult": "smoothing",
     "SubdivisionResult": "smoothing",
     "check_triangle_mesh": "smoothing",
-    "edges_of": "smoothing",
     "fair": "smoothing",
     "subdivide": "smoothing",
 }

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.geometry import edges_with_counts, face_normals, interior_edge_face_pairs
+
 from workbench import _checks
 
 
@@ -93,7 +95,7 @@ def mesh_quality(vertices, faces) -> dict:
     dihedral = dihedral_angles_deg(vertices, faces)
     curvature = mean_curvature(vertices, faces)
     interior = ~np.isnan(curvature)
-    edges, counts = _edges_with_counts(faces)
+    edges, counts = edges_with_counts(faces)
     both = interior[edges[:, 0]] & interior[edges[:, 1]]
     edge_diff = np.abs(curvature[edges[both, 0]] - curvature[edges[both, 1]])
     return {
@@ -214,8 +216,8 @@ def dihedral_angles_deg(vertices, faces) -> np.ndarray:
     [0.0]
     """
     vertices, faces = _check_mesh(vertices, faces)
-    normals = _face_normals(vertices, faces)                        # (m, 3), NaN if degenerate
-    pairs = _interior_edge_face_pairs(faces)                        # (k, 2) face indices
+    normals = face_normals(vertices, faces, degenerate=np.nan)                        # (m, 3), NaN if degenerate
+    pairs = interior_edge_face_pairs(faces)                        # (k, 2) face indices
     cosang = np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]])
     cosang = cosang[np.isfinite(cosang)]
     return np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
@@ -270,7 +272,7 @@ def mean_curvature(vertices, faces) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         lx = (lap @ vertices) / vertex_area[:, None]                # (n, 3) = 2 H n
     curvature = 0.5 * np.linalg.norm(lx, axis=1)
-    edges, counts = _edges_with_counts(faces)
+    edges, counts = edges_with_counts(faces)
     on_boundary = np.zeros(n, dtype=bool)
     on_boundary[edges[counts != 2].ravel()] = True
     curvature[on_boundary | ~(vertex_area > 0)] = np.nan
@@ -321,34 +323,8 @@ def _stat(fn, values: np.ndarray) -> float:
     return float(fn(values)) if len(values) else float("nan")
 
 
-def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (m, 3)
-    length = np.linalg.norm(cross, axis=1, keepdims=True)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(length > 0, cross / length, np.nan)
-
-
-def _edges_with_counts(faces: np.ndarray):
-    """Unique sorted edges (e, 2) and how many faces use each (e,)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    return np.unique(e, axis=0, return_counts=True)
-
-
-def _interior_edge_face_pairs(faces: np.ndarray) -> np.ndarray:
-    """Pairs of face indices sharing an edge used by exactly two faces, (k, 2)."""
-    m = len(faces)
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    face_of = np.tile(np.arange(m), 3)                              # (3m,)
-    _, inverse, counts = np.unique(e, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    keep = counts[inverse] == 2
-    order = np.argsort(inverse[keep], kind="stable")
-    return face_of[keep][order].reshape(-1, 2)
-
-
 def _samples(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    edges, _ = _edges_with_counts(faces)
+    edges, _ = edges_with_counts(faces)
     mids = vertices[edges].mean(axis=1)                             # (e, 3)
     centroids = vertices[faces].mean(axis=1)                        # (m, 3)
     used = np.unique(faces)

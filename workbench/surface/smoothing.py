@@ -54,6 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.geometry import edges as mesh_edges
+
 from workbench import _checks
 from workbench.types import StageError
 
@@ -329,27 +331,6 @@ def fair(vertices, faces, method: str = "taubin", steps: int = 10, *, frames=Non
                          steps=int(steps))
 
 
-def edges_of(faces: np.ndarray) -> np.ndarray:
-    """Unique undirected edges of a triangle mesh.
-
-    Parameters
-    ----------
-    faces : (m, 3) int
-
-    Returns
-    -------
-    (e, 2) int64, each row sorted ascending, rows in lexicographic order.
-
-    Examples
-    --------
-    >>> edges_of(np.array([[0, 1, 2]])).tolist()
-    [[0, 1], [0, 2], [1, 2]]
-    """
-    faces = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # (3m, 2)
-    return np.unique(np.sort(e, axis=1), axis=0)
-
-
 def _run_filter(pymeshlab, method: str, positions: np.ndarray, faces: np.ndarray,
                 iterations: int):
     """Run a pymeshlab subdivision filter splitting every edge; returns (vertices, faces)."""
@@ -374,11 +355,11 @@ def _split_parents(faces: np.ndarray, n: int, new_verts: np.ndarray, new_faces: 
     Returns (e, 2) int64 (row ``j`` = the two input vertices of output vertex ``n + j``),
     or None if the output is anything else (vertices merged, reordered, edges unsplit).
     """
-    edges = edges_of(faces)
+    edges = mesh_edges(faces)
     if len(new_verts) != n + len(edges) or len(new_faces) != 4 * len(faces):
         return None
     # Old-vertex neighbours of each new vertex: exactly its parent edge's two ends.
-    e_new = edges_of(new_faces)
+    e_new = mesh_edges(new_faces)
     mixed = e_new[(e_new[:, 0] < n) & (e_new[:, 1] >= n)]          # (2e, 2) if a clean split
     if len(mixed) != 2 * len(edges):
         return None

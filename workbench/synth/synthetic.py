@@ -494,12 +494,9 @@ class SubjectMesh:
 
     def vertex_normals_left(self) -> np.ndarray:
         """(n, 3) unit outward vertex normals (area-weighted), left frame."""
-        v, f = self.vertices_left_mm, self.faces
-        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |.| = 2 area
-        n = np.zeros_like(v)
-        for k in range(3):
-            np.add.at(n, f[:, k], fn)
-        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        from workbench.geometry import vertex_normals
+
+        return vertex_normals(self.vertices_left_mm, self.faces)
 
     def skin_rgb(self) -> np.ndarray:
         """(3,) float64 0..255: the median texture colour at the vertices' UVs (the skin tone)."""

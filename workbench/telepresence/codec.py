@@ -93,6 +93,8 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.geometry import vertex_adjacency, vertex_normals
+
 from workbench import _checks
 
 log = logging.getLogger("workbench")
@@ -341,13 +343,9 @@ class ReceiverModel:
 def _memberships(faces: np.ndarray, labels: np.ndarray, n: int, n_regions: int) -> np.ndarray:
     """As ``affect.local_dimensions``' W: one-hot regions, three rounds of one-ring averaging
     (the test checks that both give the same dimensions)."""
-    import scipy.sparse as sp
-
     W = np.zeros((n, n_regions))
     W[np.arange(n), labels] = 1.0
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), (n, n)).tocsr()
-    A.data[:] = 1.0                                                    # (n, n) vertex adjacency
+    A = vertex_adjacency(n, faces)                                     # (n, n)
     deg = np.asarray(A.sum(1)).ravel()
     for _ in range(_SMOOTH_ROUNDS):
         W = 0.5 * W + 0.5 * (A @ W) / np.maximum(deg, 1)[:, None]
@@ -1013,12 +1011,7 @@ def _render_numpy(vertices, faces, uvs, texture, cam) -> np.ndarray:
     maps = maps.reshape(rows, 1024, 2)
     albedo = cv2.remap(texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
                        borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)[:k].astype(np.float64)
-    e1, e2 = vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
-    fn = np.cross(e1, e2)
-    vn = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+    vn = vertex_normals(vertices, faces)
     shade = 0.3 + 0.7 * np.clip(vn @ _SUN_DIR, 0, 1)                  # (n,)
     img[cov] = albedo * np.einsum("kj,kj->k", bary[cov], shade[fk])[:, None]
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)

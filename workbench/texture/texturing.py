@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.geometry import vertex_normals
+
 from workbench import _checks
 from workbench.types import StageError
 
@@ -431,15 +433,6 @@ def depth_buffer(vertices_cam, faces, K, shape, dist=None) -> np.ndarray:
     h, w = int(shape[0]), int(shape[1])
     cam = ViewCamera(np.asarray(K, float), np.eye(4), w, h, None if dist is None else np.asarray(dist, float))
     return visible_surface(vertices_cam, faces, cam).depth_mm
-
-
-def vertex_normals(vertices, faces) -> np.ndarray:
-    """(n, 3) unit area-weighted vertex normals (right-hand rule on the face winding)."""
-    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 # ----------------------------------------------------------------------------- bake
