@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,8 +39,105 @@ KEY_POINT_NAMES = (
 RIG_TYPES = ("parallel", "calibrated", "general")
 
 
+MAX_JSON_BYTES = 1 << 20         # calib.json / landmarks.json / params.json are a few kB
+MAX_JSON_DEPTH = 32              # the capture format nests 4 deep; deeper is not a capture
+MAX_IMAGE_PIXELS = 40_000_000    # 40 MP: ~0.5 GB peak through the pipeline; larger is refused up front
+MAX_IMAGE_BYTES = 256 << 20
+MIN_IMAGE_SIDE_PX = 32           # a face needs some pixels; smaller images cannot hold one
+
+
 class CaptureError(ValueError):
-    """A capture file is missing or malformed; the message names the file and key."""
+    """A capture (or other input) file is missing or malformed.
+
+    The message names the file, the field and what was expected; ``file`` and ``field`` carry
+    the same for error.json (None when not known). Without ``file``, the message's leading
+    ``PATH:`` is taken as the file.
+    """
+
+    def __init__(self, message: str, file=None, field: str | None = None):
+        super().__init__(message)
+        if file is None and ": " in message:
+            head = message.split(": ", 1)[0]
+            if "/" in head or re.search(r"\.(json|png|jpe?g|ply|obj)$", head):
+                file = head
+        if field is None and (m := re.search(r"'([A-Za-z_][\w.]*)'", message)):
+            field = m.group(1)
+        self.file = None if file is None else str(file)
+        self.field = field
+
+
+def check_input_file(path: Path, what: str = "a file") -> Path:
+    """``path`` as a readable regular file, or CaptureError naming a missing file, a directory
+    or a symlink loop."""
+    path = Path(path)
+    if path.is_symlink():
+        try:
+            path.resolve(strict=True)
+        except (OSError, RuntimeError):
+            raise CaptureError(f"{path}: symlink loop or dangling symlink (expected {what})", file=path) from None
+    if path.is_dir():
+        raise CaptureError(f"{path}: is a directory (expected {what})", file=path)
+    if not path.exists():
+        raise CaptureError(f"{path}: {what.split(' ', 1)[1]} is missing", file=path)
+    if not path.is_file():
+        raise CaptureError(f"{path}: not a regular file (expected {what})", file=path)
+    return path
+
+
+def _json_depth(text: str) -> int:
+    """Deepest [ / { nesting of JSON text, strings ignored (no recursion, ~10 ms per MB)."""
+    bare = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text)
+    b = np.frombuffer(bare.encode("utf-8", "replace"), dtype=np.uint8)
+    step = (np.isin(b, (ord("["), ord("{"))).astype(np.int64) - np.isin(b, (ord("]"), ord("}"))))
+    return int(np.cumsum(step).max(initial=0))
+
+
+def read_json(path: Path, max_bytes: int = MAX_JSON_BYTES, max_depth: int = MAX_JSON_DEPTH,
+              expect: type = dict):
+    """Read a JSON input file with a size and nesting limit and the top-level type checked."""
+    path = check_input_file(path, "a file")
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise CaptureError(f"{path}: file is {size} bytes; a JSON input may be at most {max_bytes} bytes",
+                           file=path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CaptureError(f"{path}: not readable as UTF-8 JSON ({exc})", file=path) from exc
+    depth = _json_depth(text)
+    if depth > max_depth:
+        raise CaptureError(f"{path}: JSON nests {depth} levels deep; at most {max_depth} expected", file=path)
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, RecursionError, ValueError) as exc:
+        raise CaptureError(f"{path}: not readable as JSON ({exc})", file=path) from exc
+    if expect is not None and not isinstance(data, expect):
+        raise CaptureError(f"{path}: expected a JSON {_json_type_name(expect)} at the top level; got "
+                           f"{_json_type_name(type(data))}", file=path)
+    return data
+
+
+def _short(v, n: int = 60) -> str:
+    r = repr(v)
+    return r if len(r) <= n else r[:n] + "..."
+
+
+def _json_type_name(t) -> str:
+    return {dict: "object", list: "array", str: "string", int: "number", float: "number",
+            bool: "boolean", type(None): "null"}.get(t, t.__name__)
+
+
+def field(d: dict, key: str, path: Path, expect: type | tuple, what: str):
+    """``d[key]`` checked against ``expect`` (CaptureError naming file, field and ``what``)."""
+    v = d.get(key)
+    if isinstance(v, bool) and bool not in (expect if isinstance(expect, tuple) else (expect,)):
+        v_ok = False
+    else:
+        v_ok = isinstance(v, expect)
+    if not v_ok:
+        got = "nothing (missing)" if key not in d else f"a JSON {_json_type_name(type(v))}"
+        raise CaptureError(f"{path}: field '{key}' must be {what}; got {got}", file=path, field=key)
+    return v
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,26 +230,70 @@ class Capture:
 
 
 def _load_json(path: Path) -> dict:
-    if not path.is_file():
-        raise CaptureError(f"{path}: file is missing")
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CaptureError(f"{path}: not readable as JSON ({exc})") from exc
+    return read_json(path)
 
 
-def read_image_rgb(path: Path) -> np.ndarray:
-    """Read an 8-bit image as (h, w, 3) uint8 RGB; CaptureError if missing or unreadable."""
+def image_header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header without decoding; None for other formats."""
+    with open(path, "rb") as f:
+        head = f.read(32)
+        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        if head[:2] != b"\xff\xd8":
+            return None
+        f.seek(2)
+        for _ in range(10000):
+            m = f.read(4)
+            if len(m) < 4 or m[0] != 0xFF:
+                return None
+            marker, length = m[1], int.from_bytes(m[2:4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                sof = f.read(5)
+                if len(sof) < 5:
+                    return None
+                return int.from_bytes(sof[3:5], "big"), int.from_bytes(sof[1:3], "big")
+            f.seek(length - 2, 1)
+    return None
+
+
+def _check_pixels(path: Path, w: int, h: int, max_pixels: int) -> None:
+    if w * h > max_pixels:
+        raise CaptureError(f"{path}: image is {w}x{h} px = {w * h / 1e6:.1f} MP; at most "
+                           f"{max_pixels / 1e6:.0f} MP is accepted (downscale the pair and its calibration)", file=path)
+
+
+def check_face_image_size(path: Path, img: np.ndarray) -> None:
+    """A capture view must have room for a face: at least :data:`MIN_IMAGE_SIDE_PX` a side."""
+    h, w = img.shape[:2]
+    if min(w, h) < MIN_IMAGE_SIDE_PX:
+        raise CaptureError(f"{path}: image is {w}x{h} px; need at least {MIN_IMAGE_SIDE_PX}x{MIN_IMAGE_SIDE_PX} px "
+                           f"to hold a face", file=path)
+
+
+def read_image_rgb(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """Read an 8-bit image as (h, w, 3) uint8 RGB; CaptureError if missing, unreadable or above
+    ``max_pixels`` (checked from the PNG/JPEG header before decoding)."""
     import cv2
 
-    path = Path(path)
-    if not path.is_file():
-        raise CaptureError(f"{path}: image file is missing")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise CaptureError(f"{path}: not a readable image (expected an 8-bit RGB PNG)")
+    path = check_input_file(path, "an image file")
+    if path.stat().st_size > MAX_IMAGE_BYTES:
+        raise CaptureError(f"{path}: image file is {path.stat().st_size} bytes; at most {MAX_IMAGE_BYTES} accepted",
+                           file=path)
+    try:
+        wh = image_header_size(path)
+    except OSError as exc:
+        raise CaptureError(f"{path}: image file is not readable ({exc})", file=path) from exc
+    if wh is not None:
+        _check_pixels(path, *wh, max_pixels)
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        raise CaptureError(f"{path}: not a readable image ({exc})", file=path) from exc
+    if img is None or img.ndim not in (2, 3) or img.size == 0:
+        raise CaptureError(f"{path}: not a readable image (expected an 8-bit RGB PNG)", file=path)
+    _check_pixels(path, img.shape[1], img.shape[0], max_pixels)
     if img.dtype != np.uint8:
-        raise CaptureError(f"{path}: expected 8-bit pixels; got {img.dtype}")
+        raise CaptureError(f"{path}: expected 8-bit pixels; got {img.dtype}", file=path)
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     elif img.shape[2] == 4:
@@ -163,22 +305,38 @@ def read_image_rgb(path: Path) -> np.ndarray:
 
 def _matrix(d: dict, key: str, shape: tuple, path: Path) -> np.ndarray:
     if key not in d:
-        raise CaptureError(f"{path}: key '{key}' is missing (expected a {shape} array)")
+        raise CaptureError(f"{path}: key '{key}' is missing (expected a {shape} array)", file=path, field=key)
+    return numeric_array(d[key], shape, path, key)
+
+
+def numeric_array(value, shape: tuple, path: Path, key: str) -> np.ndarray:
+    """A JSON value as a finite float64 array of ``shape``: nested lists of numbers only (no
+    strings, booleans, nulls or objects), checked before numpy sees it."""
+    def bad(v):
+        if isinstance(v, list):
+            return next((b for b in map(bad, v) if b is not None), None)
+        return None if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+
+    if not isinstance(value, list) or bad(value) is not None:
+        what = f"a JSON {_json_type_name(type(value))}" if not isinstance(value, list) else \
+            f"an array holding {json.dumps(bad(value))[:40]} ({_json_type_name(type(bad(value)))})"
+        raise CaptureError(f"{path}: key '{key}' must be a {shape} array of numbers; got {what}", file=path, field=key)
     try:
-        arr = np.asarray(d[key], dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise CaptureError(f"{path}: key '{key}' is not numeric ({exc})") from exc
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:   # ragged lists
+        raise CaptureError(f"{path}: key '{key}' must be a {shape} array of numbers; got a ragged array",
+                           file=path, field=key) from exc
     if arr.shape != shape:
-        raise CaptureError(f"{path}: key '{key}' must have shape {shape}; got {arr.shape}")
+        raise CaptureError(f"{path}: key '{key}' must have shape {shape}; got {arr.shape}", file=path, field=key)
     if not np.all(np.isfinite(arr)):
-        raise CaptureError(f"{path}: key '{key}' contains NaN or infinite values")
+        raise CaptureError(f"{path}: key '{key}' contains NaN or infinite values", file=path, field=key)
     return arr
 
 
 def _number(d: dict, key: str, path: Path) -> float:
     v = d.get(key)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise CaptureError(f"{path}: key '{key}' must be a finite number; got {v!r}")
+        raise CaptureError(f"{path}: key '{key}' must be a finite number; got {v!r}", file=path, field=key)
     return float(v)
 
 
@@ -194,11 +352,11 @@ def read_calibration(path: Path) -> Calibration:
     path = Path(path)
     d = _load_json(path)
     size = d.get("image_size")
-    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and s > 0 for s in size)):
-        raise CaptureError(f"{path}: 'image_size' must be [width, height] positive integers; got {size!r}")
+    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)):
+        raise CaptureError(f"{path}: 'image_size' must be [width, height] positive integers; got {_short(size)}", field="image_size")
     rig = d.get("rig")
     if rig not in RIG_TYPES:
-        raise CaptureError(f"{path}: 'rig' must be one of {list(RIG_TYPES)}; got {rig!r}")
+        raise CaptureError(f"{path}: 'rig' must be one of {list(RIG_TYPES)}; got {_short(rig)}", field="rig")
     K_l, K_r = _matrix(d, "K_left", (3, 3), path), _matrix(d, "K_right", (3, 3), path)
     _check_K(K_l, "K_left", path)
     _check_K(K_r, "K_right", path)
@@ -246,19 +404,53 @@ def read_landmarks(path: Path, image_size_px: tuple[int, int]) -> tuple[np.ndarr
     for name in KEY_POINT_NAMES:
         if name not in pts:
             raise CaptureError(f"{path}: landmark 'points.{name}' is missing (need all of {list(KEY_POINT_NAMES)})")
+        if not isinstance(pts[name], dict):
+            raise CaptureError(f"{path}: 'points.{name}' must be an object {{\"left\": [u, v], \"right\": [u, v]}}; "
+                               f"got a JSON {_json_type_name(type(pts[name]))}", file=path, field=f"points.{name}")
         for side in ("left", "right"):
-            try:
-                uv = np.asarray(pts[name][side], dtype=np.float64)
-            except (KeyError, TypeError, ValueError) as exc:
-                raise CaptureError(f"{path}: 'points.{name}.{side}' must be [u, v] pixels") from exc
-            if uv.shape != (2,) or not np.all(np.isfinite(uv)):
-                raise CaptureError(f"{path}: 'points.{name}.{side}' must be two finite numbers; got {pts[name][side]!r}")
+            fld = f"points.{name}.{side}"
+            if side not in pts[name]:
+                raise CaptureError(f"{path}: '{fld}' is missing (expected [u, v] pixels)", file=path, field=fld)
+            uv = numeric_array(pts[name][side], (2,), path, fld)
             if not (-0.5 <= uv[0] <= w - 0.5 and -0.5 <= uv[1] <= h - 0.5):
                 raise CaptureError(
-                    f"{path}: 'points.{name}.{side}' = {uv.tolist()} lies outside the {w}x{h} image"
+                    f"{path}: '{fld}' = {uv.tolist()} lies outside the {w}x{h} image", file=path, field=fld
                 )
             out[side].append(uv)
+    for side in ("left", "right"):
+        uv = np.array(out[side])
+        d2 = np.linalg.norm(uv[:, None] - uv[None], axis=2) + np.eye(len(uv)) * 1e9
+        i, j = np.unravel_index(np.argmin(d2), d2.shape)
+        if d2[i, j] < 2.0:
+            a, b = KEY_POINT_NAMES[min(i, j)], KEY_POINT_NAMES[max(i, j)]
+            raise CaptureError(f"{path}: 'points.{a}.{side}' and 'points.{b}.{side}' are the same pixel "
+                               f"({d2[i, j]:.1f} px apart); each key point needs its own click",
+                               file=path, field=f"points.{b}.{side}")
     return np.array(out["left"]), np.array(out["right"])
+
+
+PARALLEL_ROW_TOL_PX = 8.0   # clicks are ~1 px; a rectified rig puts a point on one row in both views
+
+
+def check_parallel_rows(path: Path, calib: Calibration, lm_l: np.ndarray, lm_r: np.ndarray) -> None:
+    """On a 'parallel' (rectified) rig every key point sits on the same row in both views after
+    undistortion; CaptureError when the clicks say otherwise (the calibration contradicts the images)."""
+    if calib.rig != "parallel":
+        return
+    import cv2
+
+    rows = []
+    for uv, K, dist in ((lm_l, calib.K_left, calib.dist_left), (lm_r, calib.K_right, calib.dist_right)):
+        und = cv2.undistortPoints(uv.reshape(-1, 1, 2).astype(np.float64), K, dist, P=K).reshape(-1, 2)
+        rows.append(und[:, 1])
+    dv = np.abs(rows[0] - rows[1])
+    if dv.max() > PARALLEL_ROW_TOL_PX:
+        k = int(np.argmax(dv))
+        raise CaptureError(
+            f"{path}: rows of the clicks disagree on a 'parallel' rig: '{KEY_POINT_NAMES[k]}' is {dv[k]:.1f} px apart "
+            f"vertically after undistortion (at most {PARALLEL_ROW_TOL_PX:.0f} px on a rectified pair); calib.json's "
+            f"rig contradicts the images (use rig 'calibrated' or 'general', or check the clicks)",
+            file=path, field=f"points.{KEY_POINT_NAMES[k]}")
 
 
 def read_capture(capture_dir: Path) -> Capture:
@@ -268,12 +460,15 @@ def read_capture(capture_dir: Path) -> Capture:
     """
     capture_dir = Path(capture_dir)
     if not capture_dir.is_dir():
-        raise CaptureError(f"{capture_dir}: capture folder does not exist")
+        what = "is a file, not a capture folder" if capture_dir.exists() else "capture folder does not exist"
+        raise CaptureError(f"{capture_dir}: {what}", file=capture_dir)
     if not (capture_dir / "calib.json").exists() and (capture_dir / "capture").is_dir():
         capture_dir = capture_dir / "capture"
     calib = read_calibration(capture_dir / "calib.json")
     left = read_image_rgb(capture_dir / "left.png")
+    check_face_image_size(capture_dir / "left.png", left)
     right = read_image_rgb(capture_dir / "right.png")
+    check_face_image_size(capture_dir / "right.png", right)
     w, h = calib.image_size_px
     for name, img in (("left.png", left), ("right.png", right)):
         if img.shape[:2] != (h, w):
@@ -281,6 +476,7 @@ def read_capture(capture_dir: Path) -> Capture:
                 f"{capture_dir / name}: image is {img.shape[1]}x{img.shape[0]} but calib.json image_size is {w}x{h}"
             )
     lm_l, lm_r = read_landmarks(capture_dir / "landmarks.json", calib.image_size_px)
+    check_parallel_rows(capture_dir / "landmarks.json", calib, lm_l, lm_r)
     return Capture(capture_dir, left, right, calib, lm_l, lm_r)
 
 
@@ -406,15 +602,33 @@ def read_ply_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """
     import open3d as o3d
 
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: mesh file is missing")
+    path = _check_mesh_file(path)
     mesh = o3d.io.read_triangle_mesh(str(path))
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.triangles, np.int64)
     if len(v) == 0 or len(f) == 0:
-        raise ValueError(f"{path}: not a triangle mesh (read {len(v)} vertices, {len(f)} triangles)")
-    return v.copy(), f.copy()
+        raise CaptureError(f"{path}: not a triangle mesh (read {len(v)} vertices, {len(f)} triangles)", file=path)
+    return _checked_mesh(path, v.copy(), f.copy())
+
+
+MAX_MESH_BYTES = 512 << 20
+
+
+def _check_mesh_file(path: Path) -> Path:
+    path = check_input_file(path, "a mesh file")
+    if path.stat().st_size > MAX_MESH_BYTES:
+        raise CaptureError(f"{path}: mesh file is {path.stat().st_size} bytes; at most {MAX_MESH_BYTES} accepted",
+                           file=path)
+    return path
+
+
+def _checked_mesh(path: Path, v: np.ndarray, f: np.ndarray):
+    if not np.all(np.isfinite(v)):
+        raise CaptureError(f"{path}: vertices hold NaN or infinite coordinates", file=path, field="vertices")
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise CaptureError(f"{path}: a face refers to vertex {int(f.max()) + 1 if f.max() >= len(v) else int(f.min()) + 1}"
+                           f" of {len(v)}", file=path, field="faces")
+    return v, f
 
 
 def read_obj_mesh(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -423,9 +637,16 @@ def read_obj_mesh(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None
     Returns vertices (n, 3), faces (m, 3) 0-based, and per-vertex UVs (n, 2) with v measured
     upward as OBJ stores it (or None). Open3D's reader reorders vertices, hence this parser.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: OBJ file is missing")
+    path = _check_mesh_file(path)
+    try:
+        return _read_obj(path)
+    except CaptureError:
+        raise
+    except (ValueError, IndexError, UnicodeDecodeError) as exc:
+        raise CaptureError(f"{path}: not readable as an OBJ triangle mesh ({exc})", file=path) from exc
+
+
+def _read_obj(path: Path):
     verts, tex, faces, face_tex = [], [], [], []
     for line in path.read_text().splitlines():
         parts = line.split()
@@ -437,15 +658,17 @@ def read_obj_mesh(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None
             tex.append([float(x) for x in parts[1:3]])
         elif parts[0] == "f":
             if len(parts) != 4:
-                raise ValueError(f"{path}: only triangles are supported; got a face with {len(parts) - 1} corners")
+                raise CaptureError(f"{path}: only triangles are supported; got a face with {len(parts) - 1} corners",
+                                   file=path)
             corners = [p.split("/") for p in parts[1:]]
             faces.append([int(c[0]) - 1 for c in corners])
             if all(len(c) > 1 and c[1] for c in corners):
                 face_tex.append([int(c[1]) - 1 for c in corners])
     v = np.array(verts, np.float64)
     f = np.array(faces, np.int64)
-    if len(v) == 0 or len(f) == 0:
-        raise ValueError(f"{path}: no vertices or faces found")
+    if v.ndim != 2 or v.shape[1] != 3 or len(f) == 0:
+        raise CaptureError(f"{path}: no vertices or faces found (expected 'v x y z' and 'f a b c' lines)", file=path)
+    v, f = _checked_mesh(path, v, f)
     uv = None
     if tex and len(face_tex) == len(faces):
         uv = np.full((len(v), 2), np.nan)

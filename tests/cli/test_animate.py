@@ -74,7 +74,7 @@ def test_animate_rejects_wrong_connectivity(recon_dir, paper_template):
     animate = _load("animate")
     with pytest.raises(ValueError, match="face.ply: expected 468 vertices"):
         animate.run(recon_dir, recon_dir / "out")
-    assert animate.main([str(recon_dir), "--out", str(recon_dir / "out"), "--no-validate"]) == 1
+    assert animate.main([str(recon_dir), "--out", str(recon_dir / "out"), "--no-validate"]) == 2
 
 
 def test_animate_rejects_missing_params(tmp_path):

@@ -191,7 +191,7 @@ def test_reconstruct_pipeline_landmarks_auto(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "pipelines" / "reconstruct.py"), str(subject / "capture"),
                         "--out", str(out), "--landmarks", "file", "--no-texture", "--no-report"],
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 1 and "landmarks.json: file is missing" in r.stderr
+    assert r.returncode == 2 and "landmarks.json: file is missing" in r.stderr
     assert not (out / "landmarks.json").exists()  # no stale automatic result beside error.json
 
 

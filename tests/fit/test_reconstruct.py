@@ -86,7 +86,7 @@ def test_pipeline_fails_cleanly_without_a_face(repo_root, sample, tmp_path):
 
 def test_pipeline_rejects_a_missing_capture(repo_root, tmp_path):
     r = _run(repo_root, tmp_path / "nope", "--out", tmp_path / "out")
-    assert r.returncode == 1 and "does not exist" in r.stderr
+    assert r.returncode == 2 and "does not exist" in r.stderr
 
 
 def test_swapped_clicks_are_named(sample, tmp_path):

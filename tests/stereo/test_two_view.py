@@ -1,4 +1,5 @@
 """Tests of workbench.stereo.two_view and pipelines/stereo.py."""
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -141,7 +142,9 @@ def test_pipeline_outputs_and_failure(tmp_path):
     out2 = tmp_path / "out2"
     r = subprocess.run([sys.executable, str(REPO / "pipelines" / "stereo.py"), str(bad), "--out", str(out2)],
                        capture_output=True, text=True)
-    assert r.returncode != 0 and "skin" in r.stderr and not out2.exists()
+    assert r.returncode == 1 and "left.png: no skin" in r.stderr and "Traceback" not in r.stderr
+    assert [p.name for p in out2.iterdir()] == ["error.json"]   # the reason only, no results
+    assert json.loads((out2 / "error.json").read_text())["stage"] == "segmentation"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 log = logging.getLogger("workbench")
+RESULT_FILES = ("avatar.glb", "emotions_grid.png", "interpolation_strip.png", "animate.json", "report.html")
 
 
 def _load_reconstruction(rdir: Path):
@@ -42,19 +43,37 @@ def _load_reconstruction(rdir: Path):
     from workbench.fit.template import load_template
 
     ppath = rdir / "params.json"
-    if not ppath.is_file():
-        raise ValueError(f"{ppath}: params.json is missing (is {rdir} a reconstruct output folder?)")
+    if not rdir.is_dir():
+        raise io.CaptureError(f"{rdir}: reconstruct folder does not exist", file=rdir)
+    if not ppath.exists() and not ppath.is_symlink():
+        raise io.CaptureError(f"{ppath}: params.json is missing (is {rdir} a reconstruct output folder?)", file=ppath)
+    params = io.read_json(ppath)
+    variant = params.get("template")
+    if variant not in ("full", "paper"):
+        raise io.CaptureError(f"{ppath}: 'template' must be \"full\" or \"paper\"; got {str(variant)[:40]!r}",
+                              file=ppath, field="template")
+    cft = params.get("camera_from_template")
+    if not isinstance(cft, dict):
+        raise io.CaptureError(f"{ppath}: 'camera_from_template' must be an object {{R, t, scale}}", file=ppath,
+                              field="camera_from_template")
+    R = io.numeric_array(cft.get("R"), (3, 3), ppath, "camera_from_template.R")
+    t = io.numeric_array(cft.get("t"), (3,), ppath, "camera_from_template.t")
+    scale = cft.get("scale")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (np.isfinite(scale) and scale > 0):
+        raise io.CaptureError(f"{ppath}: 'camera_from_template.scale' must be a positive number; got "
+                              f"{str(scale)[:40]!r}", file=ppath, field="camera_from_template.scale")
     try:
-        params = json.loads(ppath.read_text())
-        variant = params["template"]
-        cft = params["camera_from_template"]
-        sim = Similarity(np.array(cft["R"], float), np.array(cft["t"], float), float(cft["scale"]))
-    except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{ppath}: needs 'template' and 'camera_from_template' {{R, t, scale}} ({exc})") from exc
+        sim = Similarity(R, t, float(scale))
+    except ValueError as exc:
+        raise io.CaptureError(f"{ppath}: 'camera_from_template' is not a similarity ({exc})", file=ppath,
+                              field="camera_from_template") from exc
     template = load_template(variant)
     fpath = rdir / "face.ply"
     verts, faces = io.read_ply_mesh(fpath)
-    affect.check_template_connectivity(verts, faces, template, name=str(fpath))
+    try:
+        affect.check_template_connectivity(verts, faces, template, name=str(fpath))
+    except ValueError as exc:
+        raise io.CaptureError(str(exc), file=fpath) from exc
     return params, template, sim, verts
 
 
@@ -298,14 +317,13 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.steps < 2:
         ap.error(f"--steps must be >= 2; got {args.steps}")
-    from workbench.types import StageError
-
     try:
         res = run(args.reconstruct_dir, args.out, args.steps, args.transfer, args.texture_size, not args.no_validate,
                   args.capture)
-    except (ValueError, StageError) as exc:
-        log.error("%s", exc)
-        return 1
+    except Exception as exc:  # noqa: BLE001 - every failure ends as error.json and one line
+        from workbench.cli._errors import fail
+
+        return fail("animate", exc, args.out, RESULT_FILES)
     log.info("wrote %s (%d emotions, glTF: %s)", args.out, len(res["emotions"]),
              res["gltf_validation"].get("summary", res["gltf_validation"].get("reason")))
     return 0

@@ -95,8 +95,8 @@ def _write_subject(subject_out: Path, result: SubjectResult) -> None:
             t = o.textured
             write_textured_obj(subject_out, t.vertices, t.faces, t.uvs, t.texture_rgb)
     if result.record.get("status") != "ok":
-        io.write_json(subject_out / "error.json", {"error": result.record.get("error"),
-                                                  "stage": result.record.get("stage")})
+        io.write_json(subject_out / "error.json", {k: result.record[k] for k in ("stage", "error", "file", "field")
+                                                  if result.record.get(k) is not None})
     io.write_json(subject_out / "metrics.json", result.record)  # last: its presence marks the subject done
 
 
@@ -309,12 +309,16 @@ def main(argv=None) -> int:
     try:
         summary = run(args.dataset, args.out, config, workers=args.workers, scheduler=args.scheduler,
                       report=not args.no_report, progress=not args.no_progress)
-    except (ValueError, ImportError) as exc:
+    except ImportError as exc:
         print(f"benchmark: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"benchmark interrupted; finished subjects are in {args.out}", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bad dataset (exit 2) or, last resort, an internal error (1)
+        from workbench.cli._errors import fail
+
+        return fail("benchmark", exc, args.out, ("summary.json", "report.html"))
     s2m = summary["scan_to_mesh_mm"]["rigid"]["median"]
     log.warning("benchmark: %d of %d subjects evaluated (%d failed); rigid scan-to-mesh median %s mm; %s",
                 summary["succeeded"], summary["subjects"], len(summary["failed"]),

@@ -7,7 +7,8 @@
 Writes into OUT_DIR: face.ply (fitted mesh, left-camera frame, mm, template connectivity and
 vertex order), sparse.ply (the sparse corners, same frame), params.json, timings.json, and with
 texture face.obj / face.mtl / face_texture.png. All files appear only when every stage
-succeeded; on failure the pipeline exits 1 with the stage and its numbers, and writes error.json.
+succeeded; on failure the pipeline writes error.json (stage, error, file/field) and exits 2 for
+invalid input, 1 for a capture the method cannot handle (README: Exit codes).
 
 The five key points come from the capture's landmarks.json (``--landmarks file``, the default)
 or are found in both images (``--landmarks auto``: MediaPipe's face mesh, matched between the
@@ -113,14 +114,10 @@ def main(argv=None) -> int:
     try:
         params = run(args.capture_dir, args.out, args.matcher, args.fit, args.template,
                      texture=not args.no_texture, report=not args.no_report, landmarks=args.landmarks)
-    except (StageError, io.CaptureError, ImportError) as exc:
-        args.out.mkdir(parents=True, exist_ok=True)
-        for name in RESULT_FILES:  # an earlier run's result must not pass for this one's
-            (args.out / name).unlink(missing_ok=True)
-        stage = getattr(exc, "stage", "landmarks" if isinstance(exc, ImportError) else "input")
-        io.write_json(args.out / "error.json", {"error": str(exc), "stage": stage})
-        print(f"reconstruct failed: {exc}", file=sys.stderr)
-        return 1
+    except Exception as exc:  # noqa: BLE001 - every failure ends as error.json and one line
+        from workbench.cli._errors import fail
+
+        return fail("reconstruct", exc, args.out, RESULT_FILES)
     c = params["correspondence"]
     log.info("face.ply written to %s: %d of %d template vertices matched, rms %.2f mm, scale %s",
              args.out, c["matched"], c["template_vertices"], params["residuals"]["rms_mm"], params["scale_source"])

@@ -39,14 +39,15 @@ import numpy as np
 
 log = logging.getLogger("workbench")
 GT_RADIUS_MM = 95.0
+RESULT_FILES = ("quality.json", "shaded.png", "wireframe_closeup.png", "curvature.png", "distance.png",
+                "hist_aspect.png", "hist_dihedral.png", "report.html")
 
 
 def _read_mesh(path: Path):
     """(vertices, faces, uvs or None, texture or None) of a PLY/OBJ; ValueError naming the file."""
     from workbench import io
 
-    if not path.is_file():
-        raise ValueError(f"{path}: mesh file is missing")
+    io.check_input_file(path, "a mesh file")
     uvs = texture = None
     suffix = path.suffix.lower()
     try:
@@ -60,8 +61,12 @@ def _read_mesh(path: Path):
             v, f = io.read_ply_mesh(path)
         else:
             raise ValueError(f"{path}: unsupported mesh format {suffix!r} (expected .ply or .obj)")
-    except (UnicodeDecodeError, IndexError) as exc:
-        raise ValueError(f"{path}: not readable as a triangle mesh ({exc})") from exc
+    except io.CaptureError:
+        raise
+    except (UnicodeDecodeError, IndexError, ValueError) as exc:
+        if str(exc).startswith(f"{path}: "):   # our own checks name the file and the defect already
+            raise io.CaptureError(str(exc), file=path) from exc
+        raise io.CaptureError(f"{path}: not readable as a triangle mesh ({exc})", file=path) from exc
     tex = path.parent / "face_texture.png"
     if tex.is_file():
         texture = io.read_image_rgb(tex)
@@ -347,13 +352,12 @@ def main(argv=None) -> int:
     if bad or not methods:
         log.error("unknown method(s) %s; valid methods: %s", bad, ", ".join(valid))
         return 2
-    from workbench.types import StageError
-
     try:
         res = run(args.mesh, args.out, methods, args.iterations, args.gt)
-    except (ValueError, StageError) as exc:
-        log.error("%s", exc)
-        return 1
+    except Exception as exc:  # noqa: BLE001 - every failure ends as error.json and one line
+        from workbench.cli._errors import fail
+
+        return fail("smooth_compare", exc, args.out, RESULT_FILES)
     log.info("wrote %s (%s)", args.out / "quality.json", ", ".join(res["methods"]))
     return 0
 

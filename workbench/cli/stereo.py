@@ -35,7 +35,6 @@ import numpy as np
 
 
 from workbench import io, log
-from workbench.types import StageError
 
 DEFAULT_CAPTURE = REPO.parent / "shared" / "data" / "stereo_dev" / "subject_01"
 
@@ -74,6 +73,9 @@ def _stereo_json(capture, result, config, out_dir: Path) -> dict:
         "timings_s": result.timings_s,
         "config": dataclasses.asdict(config),
     }
+
+
+STEREO_RESULT_FILES = ("sparse.ply", "matches.json", "stereo.json", "report.html")
 
 
 def _publish(tmp: Path, out_dir: Path) -> None:
@@ -134,9 +136,10 @@ def main(argv=None) -> int:
     out = args.out or REPO / "reports" / f"stereo_{name}_{args.matcher}"
     try:
         out = run(args.capture_dir, out, args.matcher)
-    except (StageError, ValueError) as exc:
-        print(f"stereo: failed, nothing written to {out}: {exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:  # noqa: BLE001 - every failure ends as error.json and one line
+        from workbench.cli._errors import fail
+
+        return fail("stereo", exc, out, STEREO_RESULT_FILES)
     print(f"stereo: wrote {out}")
     return 0
 

@@ -158,15 +158,17 @@ def list_subjects(dataset_dir) -> list[Path]:
     ValueError
         If ``dataset_dir`` is not a folder or has no sub-folder.
     """
+    from workbench.io import CaptureError
+
     d = Path(dataset_dir)
     if not d.is_dir():
-        raise ValueError(f"dataset_dir must be a folder of subject folders; {d} is not a folder")
+        raise CaptureError(f"{d}: dataset_dir must be a folder of subject folders; {d} is not a folder", file=d)
     subjects = sorted((p for p in d.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))),
                       key=lambda p: p.name)
     if not subjects:
         n_files = sum(1 for _ in d.iterdir())
-        raise ValueError(f"dataset_dir {d} has no subject folders (expected sub-folders with capture/ and gt/; "
-                         f"found 0 folders, {n_files} other entries)")
+        raise CaptureError(f"dataset_dir {d} has no subject folders (expected sub-folders with capture/ and gt/; "
+                         f"found 0 folders, {n_files} other entries)", file=d)
     return subjects
 
 
@@ -215,8 +217,9 @@ def run_subject(subject_dir, config: BenchmarkConfig = BenchmarkConfig()) -> Sub
     except Exception as exc:  # capture unreadable (CaptureError): nothing can run for this subject
         from workbench.io import CaptureError
 
-        return SubjectResult(name, _failed(name, "input" if isinstance(exc, CaptureError) else "reconstruct", exc),
-                             None, {})
+        where = {k: v for k in ("file", "field") if (v := getattr(exc, k, None))} if isinstance(exc, CaptureError) else {}
+        return SubjectResult(name, _failed(name, "input" if isinstance(exc, CaptureError) else "reconstruct", exc,
+                                           where), None, {})
     if "method" not in recs:
         err = errors["method"]
         return SubjectResult(name, _failed(name, err["stage"], err["error"], {"rig": timings.get("_rig")}), None, {})

@@ -400,6 +400,19 @@ def _densify(gray_l, gray_r, c_l, il, keep, uv_l_raw, uv_r_raw, ncc, score, ver,
     return uv_l_raw, uv_r_raw, uv_l, uv_r, ncc, score, Verification(inl, err, ver2.F, ver2.check, counts)
 
 
+def _segmentation_error(exc: StageError, name: str, other_rgb, config, lm, region, core) -> StageError:
+    """The segmentation failure of one view, naming its image; when this view's clicks find the
+    face in the other image instead, the views are swapped."""
+    other = "right.png" if name == "left.png" else "left.png"
+    try:
+        segment_skin(other_rgb, config.segmentation, landmarks_px=lm, face_region=region, face_core=core)
+    except StageError:
+        detail = str(exc).split(": ", 1)[-1]
+        return StageError("segmentation", f"{name}: {detail}")
+    return StageError("input", f"{name} and {other} look swapped: the {name[:-4]}-view clicks of landmarks.json "
+                               f"find the face in {other}, not in {name}; swap the two images")
+
+
 def reconstruct_sparse(capture, config: StereoConfig | None = None, template=None) -> SparseResult:
     """Sparse 3-D face points from one stereo capture (paper §2.1-2.4).
 
@@ -453,14 +466,20 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
     lap("working_images")
 
     skins = []
-    for view, lm, pose in ((wp.left, wp.landmarks_left_px, wp.pose_left), (wp.right, wp.landmarks_right_px, wp.pose_right)):
+    views = ((wp.left, wp.landmarks_left_px, wp.pose_left, "left.png", wp.right),
+             (wp.right, wp.landmarks_right_px, wp.pose_right, "right.png", wp.left))
+    for view, lm, pose, name, other in views:
         uv, _ = pose.project(template.vertices_mm)
         face_scale = float(np.sqrt(((uv - uv.mean(0)) ** 2).sum(1).mean()))
         region = face_region_mask(template.vertices_mm, template.faces, pose, view.rgb.shape[:2],
                                   config.segmentation.region_margin * face_scale,
                                   config.segmentation.region_forehead_mm, config.segmentation.region_chin_mm)
         core = face_region_mask(template.vertices_mm, template.faces, pose, view.rgb.shape[:2])
-        skins.append(segment_skin(view.rgb, config.segmentation, landmarks_px=lm, face_region=region, face_core=core))
+        try:
+            skins.append(segment_skin(view.rgb, config.segmentation, landmarks_px=lm, face_region=region,
+                                      face_core=core))
+        except StageError as exc:
+            raise _segmentation_error(exc, name, other.rgb, config, lm, region, core) from None
     skin_l, skin_r = skins
     stats["skin_px_working"] = {"left": int(skin_l.mask.sum()), "right": int(skin_r.mask.sum())}
     lap("segmentation")
