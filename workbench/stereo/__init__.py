@@ -6,7 +6,7 @@ Public names are imported lazily from their modules (``import workbench.stereo``
 """
 from __future__ import annotations
 
-import importlib
+from workbench._lazy import lazy_exports
 
 _EXPORTS = {
     # corners
@@ -49,12 +49,4 @@ _EXPORTS = {
 }
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
