@@ -5,7 +5,7 @@
         [--scheduler tcp://HOST:PORT] [--no-texture] [--no-baselines] [--no-smoothing] [--no-report]
 
 DATASET_DIR holds subject folders, each with capture/ (read by the reconstruction) and gt/
-(read by the evaluation only), as /work/shared/data/stereo_dev. Per subject the method runs,
+(read by the evaluation only), as ../shared/data/stereo_dev. Per subject the method runs,
 and the baselines (undeformed template: fit "none"; SIFT matching) run beside it.
 
 Writes, as each subject completes:

@@ -115,61 +115,60 @@ def main(argv=None) -> int:
     cv2.setNumThreads(1)
     config = build_config()
     results = {"datasets": {}, "sweep": []}
-    if True:
-        for ds in args.datasets:
-            subjects = sorted(p for p in ds.iterdir() if (p / "capture").is_dir() and (p / "gt").is_dir())
-            rows = []
-            print(f"\n{ds.name}")
-            print(f"{'subject':11s} {'rig':8s} {'conditions':58s} {'pts':>4s} {'<1.5px':>6s} {'rigid med':>9s} "
-                  f"{'p90':>5s} {'as-is':>5s} {'scale err':>9s} {'core xSIFT':>10s}")
-            for subject in subjects:
-                meta = json.loads((subject / "gt" / "meta.json").read_text())
-                cond = ",".join(meta.get("hard_conditions", [])) or "clean"
-                cap = io.read_capture(subject / "capture")
-                gt = read_ground_truth(subject)
-                r = run_one(subject, cap, gt, config)
-                r.update(subject=subject.name, rig=cap.calib.rig, conditions=cond, sift_s=sift_reference_s(cap))
-                rows.append(r)
-                if "error" in r:
-                    print(f"{subject.name:11s} {cap.calib.rig:8s} {cond:58s} FAILED {r['error']}")
-                    continue
-                se = f"{100 * r['scale_error']:+8.1f}%" if "scale_error" in r else f"{'metric':>9s}"
-                asis = f"{r['as_is']['median']:5.2f}" if r["metric"] else "  -  "
-                print(f"{subject.name:11s} {cap.calib.rig:8s} {cond:58s} {r['points']:4d} "
-                      f"{100 * r.get('frac_within_1p5px', float('nan')):5.1f}% {r['rigid']['median']:9.2f} "
-                      f"{r['rigid']['p90']:5.2f} {asis} {se} {r['core_s'] / r['sift_s']:10.2f}")
-            ok = [r for r in rows if "error" not in r]
-            if ok:
-                gen = [abs(r["scale_error"]) for r in ok if "scale_error" in r]
-                print(f"median: rigid {np.median([r['rigid']['median'] for r in ok]):.2f} mm, p90 "
-                      f"{np.median([r['rigid']['p90'] for r in ok]):.2f} mm; as-is (metric) "
-                      f"{np.median([r['as_is']['median'] for r in ok if r['metric']] or [np.nan]):.2f} mm; "
-                      f"|scale error| {100 * np.median(gen) if gen else float('nan'):.1f} %; core "
-                      f"{np.median([r['core_s'] / r['sift_s'] for r in ok]):.2f} x SIFT; failed {len(rows) - len(ok)}")
-            results["datasets"][ds.name] = rows
-        if not args.no_sweep:
-            subject = args.sweep or sorted(p for p in args.datasets[0].iterdir() if (p / "capture").is_dir())[0]
-            base = io.read_capture(subject / "capture")
+    for ds in args.datasets:
+        subjects = sorted(p for p in ds.iterdir() if (p / "capture").is_dir() and (p / "gt").is_dir())
+        rows = []
+        print(f"\n{ds.name}")
+        print(f"{'subject':11s} {'rig':8s} {'conditions':58s} {'pts':>4s} {'<1.5px':>6s} {'rigid med':>9s} "
+              f"{'p90':>5s} {'as-is':>5s} {'scale err':>9s} {'core xSIFT':>10s}")
+        for subject in subjects:
+            meta = json.loads((subject / "gt" / "meta.json").read_text())
+            cond = ",".join(meta.get("hard_conditions", [])) or "clean"
+            cap = io.read_capture(subject / "capture")
             gt = read_ground_truth(subject)
-            sift = sift_reference_s(base)
-            print(f"\nresolution sweep of {subject.parent.name}/{subject.name} (SIFT on the native pair {sift * 1e3:.0f} ms)")
-            print(f"{'factor':>6s} {'size':>10s} {'corners L/R':>12s} {'pts':>5s} {'rigid med':>9s} {'p90':>5s} "
-                  f"{'core/native':>11s} {'core xSIFT':>10s}")
-            native = None
-            for f in [float(x) for x in args.scales.split(",")]:
-                cap = resample_capture(base, f)
-                r = run_one(subject, cap, gt, config, pixel_metrics=(f == 1))
-                r["factor"] = f
-                results["sweep"].append(r)
-                if "error" in r:
-                    print(f"{f:6.2f} FAILED {r['error']}")
-                    continue
-                if f == 1:
-                    native = r["core_s"]
-                w, h = cap.calib.image_size_px
-                rel = r["core_s"] / native if native else float("nan")
-                print(f"{f:6.2f} {w:>4d}x{h:<5d} {r['corners']['left']:>5d}/{r['corners']['right']:<6d} {r['points']:5d} "
-                      f"{r['rigid']['median']:9.2f} {r['rigid']['p90']:5.2f} {rel:11.2f} {r['core_s'] / sift:10.2f}")
+            r = run_one(subject, cap, gt, config)
+            r.update(subject=subject.name, rig=cap.calib.rig, conditions=cond, sift_s=sift_reference_s(cap))
+            rows.append(r)
+            if "error" in r:
+                print(f"{subject.name:11s} {cap.calib.rig:8s} {cond:58s} FAILED {r['error']}")
+                continue
+            se = f"{100 * r['scale_error']:+8.1f}%" if "scale_error" in r else f"{'metric':>9s}"
+            asis = f"{r['as_is']['median']:5.2f}" if r["metric"] else "  -  "
+            print(f"{subject.name:11s} {cap.calib.rig:8s} {cond:58s} {r['points']:4d} "
+                  f"{100 * r.get('frac_within_1p5px', float('nan')):5.1f}% {r['rigid']['median']:9.2f} "
+                  f"{r['rigid']['p90']:5.2f} {asis} {se} {r['core_s'] / r['sift_s']:10.2f}")
+        ok = [r for r in rows if "error" not in r]
+        if ok:
+            gen = [abs(r["scale_error"]) for r in ok if "scale_error" in r]
+            print(f"median: rigid {np.median([r['rigid']['median'] for r in ok]):.2f} mm, p90 "
+                  f"{np.median([r['rigid']['p90'] for r in ok]):.2f} mm; as-is (metric) "
+                  f"{np.median([r['as_is']['median'] for r in ok if r['metric']] or [np.nan]):.2f} mm; "
+                  f"|scale error| {100 * np.median(gen) if gen else float('nan'):.1f} %; core "
+                  f"{np.median([r['core_s'] / r['sift_s'] for r in ok]):.2f} x SIFT; failed {len(rows) - len(ok)}")
+        results["datasets"][ds.name] = rows
+    if not args.no_sweep:
+        subject = args.sweep or sorted(p for p in args.datasets[0].iterdir() if (p / "capture").is_dir())[0]
+        base = io.read_capture(subject / "capture")
+        gt = read_ground_truth(subject)
+        sift = sift_reference_s(base)
+        print(f"\nresolution sweep of {subject.parent.name}/{subject.name} (SIFT on the native pair {sift * 1e3:.0f} ms)")
+        print(f"{'factor':>6s} {'size':>10s} {'corners L/R':>12s} {'pts':>5s} {'rigid med':>9s} {'p90':>5s} "
+              f"{'core/native':>11s} {'core xSIFT':>10s}")
+        native = None
+        for f in [float(x) for x in args.scales.split(",")]:
+            cap = resample_capture(base, f)
+            r = run_one(subject, cap, gt, config, pixel_metrics=(f == 1))
+            r["factor"] = f
+            results["sweep"].append(r)
+            if "error" in r:
+                print(f"{f:6.2f} FAILED {r['error']}")
+                continue
+            if f == 1:
+                native = r["core_s"]
+            w, h = cap.calib.image_size_px
+            rel = r["core_s"] / native if native else float("nan")
+            print(f"{f:6.2f} {w:>4d}x{h:<5d} {r['corners']['left']:>5d}/{r['corners']['right']:<6d} {r['points']:5d} "
+                  f"{r['rigid']['median']:9.2f} {r['rigid']['p90']:5.2f} {rel:11.2f} {r['core_s'] / sift:10.2f}")
     if args.json:
         io.write_json(args.json, results)
     return 0

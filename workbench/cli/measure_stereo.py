@@ -1,6 +1,6 @@
 """Measure the stereo front end on the dev data and print a table (issue 3).
 
-    python pipelines/measure_stereo.py [--data /work/shared/data/stereo_dev]
+    python pipelines/measure_stereo.py [--data ../shared/data/stereo_dev]
 
 For each capture and each matcher (svd, relaxation, and the reference baseline sift = OpenCV
 SIFT + Lowe ratio test, all followed by the same verification and depth code):

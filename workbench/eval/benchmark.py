@@ -1,7 +1,7 @@
 """Benchmark over a dataset: the per-subject job, its scheduling, and the aggregation (issue 7).
 
 A dataset is a folder of subject folders, each with ``capture/`` (what a rig user has) and
-``gt/`` (ground truth), as ``/work/shared/data/stereo_dev``. :func:`run_subject` is the job
+``gt/`` (ground truth), as ``../shared/data/stereo_dev``. :func:`run_subject` is the job
 for one subject. It keeps the two readers apart:
 
 1. **Reconstruction** reads ``capture/`` only (:func:`workbench.io.read_capture`) and runs

@@ -1,6 +1,6 @@
 """Ground truth of the dev data and the metrics computed against it.
 
-The only module that reads ``gt/`` (see ``/work/shared/data/stereo_dev/README.md``); a
+The only module that reads ``gt/`` (see ``../shared/data/stereo_dev/README.md``); a
 reconstruction reads ``capture/`` alone. Sections:
 
 1. Ground truth: :class:`GroundTruth`, :func:`read_ground_truth`.

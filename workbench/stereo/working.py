@@ -276,7 +276,7 @@ class WorkingPair:
             "working_size_px": [int(self.left.rgb.shape[1]), int(self.left.rgb.shape[0])],
             "raw_size_px": list(self.left.raw_size_px),
             "face_px_per_mm_raw": self.face_px_per_mm,
-            "target_px_per_mm": float(self.pose_left.s if self.left.identity else self.left.scale * self.face_px_per_mm),
+            "working_px_per_mm": float(self.pose_left.s),
             "rig": self.rig,
             "K_left_working": self.left.K.tolist(),
             "K_right_working": self.right.K.tolist(),
@@ -387,8 +387,6 @@ def make_working_pair(capture, template, config: WorkingConfig | None = None) ->
                                       (capture.right_rgb, K_r0, calib.K_right, calib.dist_right, R_r)):
             Kw = _scale_K(K0, s_eff)
             views.append(WorkingView(_warp(rgb, K_raw, d, Rr, Kw, size), Kw, Rr, K_raw, d, (w, h), s_eff, False))
-        if rig == "parallel":
-            t_w = np.asarray(t_w, float)
     lm_l = views[0].from_raw(capture.landmarks_left_px)
     lm_r = views[1].from_raw(capture.landmarks_right_px)
     if rig == "parallel":
