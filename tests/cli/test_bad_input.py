@@ -22,17 +22,24 @@ def corpus(tmp_path_factory):
     return {name: make_case(root, name) for name in IDS}
 
 
-def _check(name, rc, stderr, out: Path, result_files):
+def _problems(name, rc, stderr, out: Path, result_files) -> list:
+    """What is wrong with one rejected run: empty when it was clean (exit code, message naming
+    the file/field and cause, no traceback, error.json, no result files)."""
     _, klass, _, code, words = BY_NAME[name]
-    assert rc == code, (name, rc, stderr)
-    assert "Traceback" not in stderr
-    line = stderr.strip().splitlines()[-1]
-    assert all(w in line for w in words), (name, line)
+    if rc != code:
+        return [f"exit code {rc}, expected {code}: {stderr}"]
+    bad = ["traceback"] if "Traceback" in stderr else []
+    line = stderr.strip().splitlines()[-1] if stderr.strip() else ""
+    bad += [f"message lacks {w!r}: {line}" for w in words if w not in line]
+    if not (out / "error.json").is_file():
+        return bad + ["no error.json"]
     err = json.loads((out / "error.json").read_text())
-    assert err["stage"] != "internal" and err["error"] in line
-    if code == 2:
-        assert err["stage"] == "input" and Path(err["file"]).name in line
-    assert not [f for f in result_files if (out / f).exists()], name
+    if err["stage"] == "internal" or err["error"] not in line:
+        bad.append(f"error.json {err} does not match the message {line!r}")
+    if code == 2 and not (err["stage"] == "input" and Path(err.get("file") or "").name in line):
+        bad.append(f"error.json does not name the input file: {err}")
+    bad += [f"result file left: {f}" for f in result_files if (out / f).exists()]
+    return bad
 
 
 @pytest.mark.parametrize("name", IDS)
@@ -43,7 +50,7 @@ def test_reconstruct_rejects_cleanly(corpus, name, tmp_path, capsys):
     out.mkdir()
     (out / "face.ply").write_text("stale result of an earlier run")
     rc = reconstruct.main([str(corpus[name]), "--out", str(out), "--no-texture", "--no-report", "--landmarks", "file"])
-    _check(name, rc, capsys.readouterr().err, out, reconstruct.RESULT_FILES)
+    assert _problems(name, rc, capsys.readouterr().err, out, reconstruct.RESULT_FILES) == []
 
 
 @pytest.mark.parametrize("name", IDS)
@@ -52,7 +59,7 @@ def test_stereo_rejects_cleanly(corpus, name, tmp_path, capsys):
 
     out = tmp_path / "out"
     rc = stereo.main([str(corpus[name]), "--out", str(out)])
-    _check(name, rc, capsys.readouterr().err, out, stereo.STEREO_RESULT_FILES)
+    assert _problems(name, rc, capsys.readouterr().err, out, stereo.STEREO_RESULT_FILES) == []
 
 
 @pytest.mark.parametrize("name", ["K_string_number", "calib_100000_deep", "left_1x1", "identical_views"])
@@ -62,7 +69,7 @@ def test_console_command_rejects_cleanly(corpus, name, tmp_path):
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, "-m", "workbench.cli", "reconstruct", str(corpus[name]), "--out", str(out),
                         "--no-texture", "--no-report"], capture_output=True, text=True, timeout=120)
-    _check(name, r.returncode, r.stderr, out, reconstruct.RESULT_FILES)
+    assert _problems(name, r.returncode, r.stderr, out, reconstruct.RESULT_FILES) == []
 
 
 def test_argparse_errors_exit_2(tmp_path, capsys):

@@ -14,14 +14,20 @@ from bad_captures import SAMPLE, make_case
 from workbench import io
 
 
-def _clean(rc, code, err, words, out: Path, result_files):
-    assert rc == code, err
-    assert "Traceback" not in err
-    line = err.strip().splitlines()[-1]
-    assert all(w in line for w in words), line
+def _clean(rc, code, err, words, out: Path, result_files) -> list:
+    """What is wrong with one rejected run; empty when it was clean."""
+    if rc != code:
+        return [f"exit code {rc}, expected {code}: {err}"]
+    bad = ["traceback"] if "Traceback" in err else []
+    line = err.strip().splitlines()[-1] if err.strip() else ""
+    bad += [f"message lacks {w!r}: {line}" for w in words if w not in line]
+    if not (out / "error.json").is_file():
+        return bad + ["no error.json"]
     rec = json.loads((out / "error.json").read_text())
-    assert rec["stage"] == "input" and rec["error"] in line and Path(rec["file"]).name in line
-    assert not [f for f in result_files if (out / f).exists()]
+    if not (rec["stage"] == "input" and rec["error"] in line and Path(rec.get("file") or "").name in line):
+        bad.append(f"error.json {rec} does not match the message {line!r}")
+    bad += [f"result file left: {f}" for f in result_files if (out / f).exists()]
+    return bad
 
 
 BAD_SUBJECTS = ["K_string_number", "calib_100000_deep", "clicks_duplicated", "left_1x1", "identical_views",
@@ -64,7 +70,7 @@ def test_benchmark_rejects_a_bad_dataset(tmp_path, capsys, dataset):
     elif dataset == "empty":
         d.mkdir()
     rc = benchmark.main([str(d), "--out", str(tmp_path / "out"), "--no-progress"])
-    _clean(rc, 2, capsys.readouterr().err, ["data"], tmp_path / "out", ("summary.json",))
+    assert _clean(rc, 2, capsys.readouterr().err, ["data"], tmp_path / "out", ("summary.json",)) == []
 
 
 def _recon(tmp_path, template) -> Path:
@@ -111,7 +117,7 @@ def test_animate_rejects_cleanly(tmp_path, template, capsys, name):
     mutate(r)
     out = tmp_path / "out"
     rc = animate.main([str(r), "--out", str(out), "--no-validate"])
-    _clean(rc, 2, capsys.readouterr().err, words, out, animate.RESULT_FILES)
+    assert _clean(rc, 2, capsys.readouterr().err, words, out, animate.RESULT_FILES) == []
 
 
 PLY_HEAD = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
@@ -147,4 +153,4 @@ def test_smooth_compare_rejects_cleanly(tmp_path, capsys, name):
         p.write_text(text)
     out = tmp_path / "out"
     rc = smooth_compare.main([str(p), "--out", str(out), "--methods", "loop"])
-    _clean(rc, 2, capsys.readouterr().err, words, out, smooth_compare.RESULT_FILES)
+    assert _clean(rc, 2, capsys.readouterr().err, words, out, smooth_compare.RESULT_FILES) == []
