@@ -422,6 +422,65 @@ def _raster_sparse(p_all: np.ndarray, f_all: np.ndarray, h: int, w: int, iz=None
     return ys, xs, tri[ys, xs], lam
 
 
+@dataclass(frozen=True, eq=False)
+class _UVRaster:
+    """The texels of a UV layout at one texture size (what :func:`_raster_sparse` gives for
+    ``uv * S - 0.5``), in row-major texel order, arrays read-only.
+
+    chart     : (S, S) bool
+    chart_idx : (k,) int64, flat texel index ``row * S + col``
+    triangle  : (k,) int64, covering triangle
+    weights   : three (k, 1) float32, the texel centre's barycentrics
+    corners   : three (k,) int64, the triangle's vertex at each barycentric
+    """
+
+    chart: np.ndarray
+    chart_idx: np.ndarray
+    triangle: np.ndarray
+    weights: tuple
+    corners: tuple
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.chart, self.chart_idx, self.triangle, *self.weights, *self.corners))
+
+
+_UV_RASTERS: dict = {}                      # key -> _UVRaster, most recently used last
+_UV_RASTER_CACHE_BYTES = 256 * 2 ** 20      # a 512 template layout takes ~6 MB, a 4096 one ~400 MB
+
+
+def _uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> _UVRaster:
+    """The texel -> triangle / barycentric map of a UV layout at size ``S``, computed once per
+    layout: a template's UVs never change, so every bake of every frame shares it. The key is a
+    hash of the UV and face arrays' bytes and ``S``; the least recently used entries go first
+    when the cache would exceed ``_UV_RASTER_CACHE_BYTES``."""
+    import hashlib
+
+    uv = np.ascontiguousarray(uv, np.float64)
+    f = np.ascontiguousarray(f, np.int64)
+    h = hashlib.blake2b(digest_size=16)
+    for a in (uv, f):
+        h.update(repr(a.shape).encode())
+        h.update(a.data)
+    key = (int(S), h.hexdigest())
+    hit = _UV_RASTERS.pop(key, None)
+    if hit is None:
+        rows, cols, tk, lam = _raster_sparse(uv * S - 0.5, f, S, S)
+        chart_idx = rows * S + cols
+        order = np.argsort(chart_idx, kind="stable")               # row-major: local gathers, scatters
+        chart_idx, tk, lam = chart_idx[order], tk[order], lam[order]
+        chart = np.zeros((S, S), bool)
+        chart.ravel()[chart_idx] = True
+        hit = _UVRaster(chart, chart_idx, tk, tuple(np.ascontiguousarray(lam[:, j:j + 1], np.float32) for j in range(3)),
+                        tuple(np.ascontiguousarray(f[tk, j]) for j in range(3)))
+        for a in (hit.chart, hit.chart_idx, hit.triangle, *hit.weights, *hit.corners):
+            a.setflags(write=False)
+    _UV_RASTERS[key] = hit
+    while sum(r.nbytes for r in _UV_RASTERS.values()) > _UV_RASTER_CACHE_BYTES and _UV_RASTERS:
+        del _UV_RASTERS[next(iter(_UV_RASTERS))]
+    return hit
+
+
 def depth_buffer(vertices_cam, faces, K, shape, dist=None) -> np.ndarray:
     """(h, w) float64 depth Z of the nearest mesh surface through each pixel centre, inf elsewhere.
 
@@ -473,13 +532,11 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     if not views or not all(isinstance(x, View) for x in views):
         raise ValueError(f"views must be a non-empty sequence of View; got {[type(x).__name__ for x in views]}")
     S = int(config.size_px) if config.size_px is not None else auto_texture_size(v, f, uv, views, config.max_texel_px)
-    rows, cols, tk, lam = _raster_sparse(uv * S - 0.5, f, S, S)     # the chart's texels
-    chart = np.zeros((S, S), bool)
-    chart[rows, cols] = True
-    chart_idx = rows * S + cols                                    # (k,)
+    ras = _uv_raster(uv, f, S)                                     # the chart's texels (cached)
+    chart, chart_idx, tk = ras.chart, ras.chart_idx, ras.triangle
     # per-texel values are affine in the barycentrics: float32 sums of per-triangle rows
-    l0, l1, l2 = (lam[:, j:j + 1].astype(np.float32) for j in range(3))   # (k, 1) each
-    i0, i1, i2 = (f[tk, j] for j in range(3))                       # (k,) vertex of each corner
+    l0, l1, l2 = ras.weights                                       # (k, 1) float32 each
+    i0, i1, i2 = ras.corners                                       # (k,) vertex of each corner
 
     def interp(per_vertex):                                        # (n, c) -> (k, c) float32
         pv = np.asarray(per_vertex, np.float32)
@@ -579,7 +636,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         texture = push_pull_fill(texture, seen)
     stats["seen_fraction_of_chart"] = float(seen[chart].mean())
     stats["filled_texels_on_chart"] = int((chart & ~seen).sum())
-    return BakeResult(np.clip(np.rint(texture), 0, 255).astype(np.uint8), chart, seen, weights, stats)
+    return BakeResult(np.clip(np.rint(texture), 0, 255).astype(np.uint8), chart.copy(), seen, weights, stats)
 
 
 def auto_texture_size(vertices_left, faces, uvs, views, max_texel_px: float = 0.75) -> int:
