@@ -430,19 +430,24 @@ class _UVRaster:
     chart     : (S, S) bool
     chart_idx : (k,) int64, flat texel index ``row * S + col``
     triangle  : (k,) int64, covering triangle
-    weights   : three (k, 1) float32, the texel centre's barycentrics
-    corners   : three (k,) int64, the triangle's vertex at each barycentric
+    weights   : (k, n) scipy.sparse CSR float32: row i holds texel i's barycentrics at its
+                triangle's three vertices, in corner order
     """
 
     chart: np.ndarray
     chart_idx: np.ndarray
     triangle: np.ndarray
-    weights: tuple
-    corners: tuple
+    weights: object
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.chart, self.chart_idx, self.triangle, *self.weights, *self.corners))
+        B = self.weights
+        return sum(a.nbytes for a in (self.chart, self.chart_idx, self.triangle, B.data, B.indices, B.indptr))
+
+    def interp(self, per_vertex) -> np.ndarray:
+        """(n, c) per-vertex values -> (k, c) float32 at the texel centres. The sparse product sums
+        the three corners in order in float32: the same numbers as three gathers, ~7x faster."""
+        return np.ascontiguousarray(self.weights @ np.ascontiguousarray(per_vertex, np.float32))
 
 
 _UV_RASTERS: dict = {}                      # key -> _UVRaster, most recently used last
@@ -471,14 +476,49 @@ def _uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> _UVRaster:
         chart_idx, tk, lam = chart_idx[order], tk[order], lam[order]
         chart = np.zeros((S, S), bool)
         chart.ravel()[chart_idx] = True
-        hit = _UVRaster(chart, chart_idx, tk, tuple(np.ascontiguousarray(lam[:, j:j + 1], np.float32) for j in range(3)),
-                        tuple(np.ascontiguousarray(f[tk, j]) for j in range(3)))
-        for a in (hit.chart, hit.chart_idx, hit.triangle, *hit.weights, *hit.corners):
+        import scipy.sparse
+
+        k = len(tk)
+        B = scipy.sparse.csr_matrix((lam.astype(np.float32).ravel(), f[tk].ravel(), np.arange(0, 3 * k + 1, 3)),
+                                    shape=(k, len(uv)))
+        hit = _UVRaster(chart, chart_idx, tk, B)
+        for a in (chart, chart_idx, tk, B.data, B.indices, B.indptr):
             a.setflags(write=False)
     _UV_RASTERS[key] = hit
     while sum(r.nbytes for r in _UV_RASTERS.values()) > _UV_RASTER_CACHE_BYTES and _UV_RASTERS:
         del _UV_RASTERS[next(iter(_UV_RASTERS))]
     return hit
+
+
+def _first_hit_depth(scene, cam, used_vertices, need, want_normalised: bool = False):
+    """(h, w) float64 first-hit depth Z of ``cam``'s pixel rays at the pixels ``need`` (h, w)
+    bool marks inside the mesh's projected box, inf elsewhere: the rays and depths of
+    :func:`workbench.render.rendering.surface_depth` at those pixels. With ``want_normalised``
+    also the rays' normalised image coordinates ``(xn, yn)`` as two flat (h * w,) float32
+    images (0 where not cast), else None."""
+    from workbench.render.rendering import _projected_box
+
+    H, W = cam.height, cam.width
+    depth = np.full(H * W, np.inf)
+    nxy = (np.zeros(H * W, np.float32), np.zeros(H * W, np.float32)) if want_normalised else None
+    box = _projected_box(cam, used_vertices)
+    if box is None:
+        return depth.reshape(H, W), nxy
+    x0, y0, x1, y1 = box
+    ys, xs = np.nonzero(need[y0:y1 + 1, x0:x1 + 1])
+    if len(ys) == 0:
+        return depth.reshape(H, W), nxy
+    ys += y0
+    xs += x0
+    xn, yn = cam._normalised(xs.astype(np.float64), ys.astype(np.float64))
+    R = cam.cam_from_world[:3, :3]
+    dirs = xn[:, None] * R[0] + yn[:, None] * R[1] + R[2]          # ViewCamera.rays, written out
+    hits = scene.cast(cam.eye, dirs, exact=False)
+    pix = ys * W + xs
+    depth[pix] = scene.plane_t(hits, cam.eye, dirs)
+    if want_normalised:
+        nxy[0][pix], nxy[1][pix] = xn, yn
+    return depth.reshape(H, W), nxy
 
 
 def depth_buffer(vertices_cam, faces, K, shape, dist=None) -> np.ndarray:
@@ -524,7 +564,8 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     """
     import cv2
 
-    from workbench.render.rendering import sample_bilinear, surface_depth
+    from workbench.render.rendering import sample_bilinear
+    from workbench.surface.closest import MeshScene
 
     v, f = check_mesh(vertices_left, faces)
     uv = _checks.as_array(uvs, "uvs", (len(v), 2))
@@ -534,60 +575,61 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     S = int(config.size_px) if config.size_px is not None else auto_texture_size(v, f, uv, views, config.max_texel_px)
     ras = _uv_raster(uv, f, S)                                     # the chart's texels (cached)
     chart, chart_idx, tk = ras.chart, ras.chart_idx, ras.triangle
-    # per-texel values are affine in the barycentrics: float32 sums of per-triangle rows
-    l0, l1, l2 = ras.weights                                       # (k, 1) float32 each
-    i0, i1, i2 = ras.corners                                       # (k,) vertex of each corner
-
-    def interp(per_vertex):                                        # (n, c) -> (k, c) float32
-        pv = np.asarray(per_vertex, np.float32)
-        out = np.take(pv, i0, axis=0)                              # take: ~5x faster than pv[i0]
-        out *= l0
-        for lj, ij in ((l1, i1), (l2, i2)):
-            g = np.take(pv, ij, axis=0)
-            g *= lj
-            out += g
-        return out
-
     # view-independent per-texel values once, in the left frame; each view rotates them
     c0 = v.mean(0)                                                 # float32 stays precise near c0
-    X = interp(v - c0)                                             # (k, 3) texel points - c0
-    nrm = interp(vertex_normals(v, f))                             # (k, 3) smooth normals
+    X = ras.interp(v - c0)                                         # (k, 3) texel points - c0
+    nrm = ras.interp(vertex_normals(v, f))                         # (k, 3) smooth normals
     nrm /= np.maximum(np.sqrt(np.einsum("kc,kc->k", nrm, nrm)), 1e-30)[:, None]
     a_, b_, c_ = (v[f[:, j]] for j in range(3))
     face_n = np.cross(b_ - a_, c_ - a_)                            # (m, 3), for the plane test
     tol = config.depth_tolerance_rel * float(np.linalg.norm(v.max(0) - v.min(0)))
+    scene = MeshScene(v, f)                                        # one BVH for every view (left frame)
+    used = v[np.unique(f)]
 
     per_view = []
     for view in views:
         h, w = view.image_rgb.shape[:2]
         cam = view.camera
+        rigid = np.array_equal(view.R, np.eye(3))                  # parallel rigs: nothing to rotate
         R32 = view.R.astype(np.float32)
-        Xc = X @ R32.T
-        Xc += (view.R @ c0 + view.t).astype(np.float32)            # (k, 3) texel points, this camera
+        off = (view.R @ c0 + view.t).astype(np.float32)
+        if rigid:
+            Xc = X + off                                           # = X @ I + off, bit for bit
+        else:
+            Xc = X @ R32.T
+            Xc += off                                              # (k, 3) texel points, this camera
         z = Xc[:, 2]
         front = z > 0
         with np.errstate(divide="ignore", invalid="ignore"):
             px = _project_cam_f32(Xc, view.K, view.dist)           # (k, 2) raw pixels
         px = np.where(front[:, None] & np.isfinite(px), px, np.float32(-1e9))
-        nc = nrm @ R32.T                                           # (k, 3) unit normals, camera frame
+        nc = nrm if rigid else nrm @ R32.T                         # (k, 3) unit normals, camera frame
         cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(np.sqrt(np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
-        inside = front & (px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5)
-        zb = surface_depth(v, f, cam)                              # (h, w) first-hit depth per pixel
+        pxx, pxy = px[:, 0], px[:, 1]
+        inside = front & (pxx >= -0.5) & (pxx <= w - 0.5) & (pxy >= -0.5) & (pxy <= h - 0.5)
+        col = np.clip(np.rint(pxx), 0, w - 1).astype(np.int64)
+        row = np.clip(np.rint(pxy), 0, h - 1).astype(np.int64)
+        pix = row * w + col                                        # (k,) nearest pixel, flat
+        # first-hit depth per pixel, cast only where an inside texel looks and the ring around it
+        # (the 3x3 interior test below reads it); the same rays as a whole-box cast
+        need = np.zeros(h * w, np.uint8)
+        need[pix[inside]] = 1
+        need = cv2.dilate(need.reshape(h, w), np.ones((3, 3), np.uint8)).view(bool)
+        zb, norm_xy = _first_hit_depth(scene, cam, used, need, want_normalised=bool(np.any(view.dist)))
         # pixels whose 3x3 neighbourhood is all mesh: silhouette pixels mix in the background
         interior = np.isfinite(zb)
         if view.mask is not None:
             interior &= view.mask
         interior = cv2.erode(interior.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
-        col = np.clip(np.rint(px[:, 0]), 0, w - 1).astype(np.int64)
-        row = np.clip(np.rint(px[:, 1]), 0, h - 1).astype(np.int64)
         # depth at which the nearest pixel's own ray (camera z = 1) meets the texel's triangle
         # plane n . x = c: the texel is not on that ray, so its own depth would carry the slope
-        if np.any(view.dist):
-            xn, yn = (q.astype(np.float32) for q in cam._normalised(col.astype(float), row.astype(float)))
+        if norm_xy is not None:                                    # lens model: the cast's own rays
+            xn, yn = np.take(norm_xy[0], pix), np.take(norm_xy[1], pix)
         else:
             Ki = np.linalg.inv(view.K).astype(np.float32)
-            yn = Ki[1, 1] * row.astype(np.float32) + Ki[1, 2]
-            xn = Ki[0, 0] * col.astype(np.float32) + Ki[0, 1] * row.astype(np.float32) + Ki[0, 2]
+            rowf, colf = row.astype(np.float32), col.astype(np.float32)
+            yn = Ki[1, 1] * rowf + Ki[1, 2]
+            xn = Ki[0, 0] * colf + Ki[0, 1] * rowf + Ki[0, 2]
         n_cam = face_n @ view.R.T                                  # (m, 3)
         c_cam = np.einsum("mc,mc->m", n_cam, view.to_cam(a_))      # (m,)
         ncf = np.take(n_cam.astype(np.float32), tk, axis=0)        # (k, 3)
@@ -595,7 +637,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         den = ncf[:, 0] * xn + ncf[:, 1] * yn + ncf[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             z_plane = np.where(np.abs(den) > 1e-6 * np.abs(num) / np.maximum(np.abs(z), 1e-30), num / den, z)
-        unoccluded = inside & (z_plane <= zb[row, col] + tol) & interior[row, col]
+        unoccluded = inside & (z_plane <= np.take(zb.ravel(), pix) + tol) & np.take(interior.ravel(), pix)
         per_view.append((view, px, cos, inside, unoccluded))
 
     flipped = False
