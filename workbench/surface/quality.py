@@ -1,5 +1,13 @@
 """Mesh quality measures: triangle shape, faceting, curvature smoothness, surface distances.
 
+Where pymeshlab computes the same quantity it does so here (issue 13): the aspect ratio
+(its ``inradius/circumradius`` face quality), the edge and boundary-edge counts
+(``get_topological_measures``) and the surface distances (``get_hausdorff_distance``). The
+dihedral angles (pymeshlab has no per-edge measure) and the mean curvature (pymeshlab's
+divides by another vertex area, see :func:`mean_curvature`) stay numpy.
+``tests/surface/test_quality_reference.py`` checks every pymeshlab value against an
+independent numpy reference.
+
 All functions take numpy ``(n, 3)`` float vertices and ``(m, 3)`` int 0-based faces in one
 unit (the workbench uses millimetres); lengths come back in that unit, curvatures in its
 inverse, angles in degrees.
@@ -9,7 +17,8 @@ Measures
 aspect ratio
     ``R / (2 r)`` per triangle (circumradius over twice the inradius): 1 for an
     equilateral triangle, ``(1 + sqrt 2) / 2 = 1.2071`` for a right isosceles one, infinite
-    for a degenerate one (zero area).
+    for a degenerate one (zero area). pymeshlab's ``inradius/circumradius`` face quality is
+    the reciprocal, ``2 r / R`` (0 for zero area); this module returns ``1 / q``.
 dihedral angle
     Angle in degrees between the normals of the two faces sharing an interior edge: 0 on a
     flat region, larger where the surface is faceted. Only edges with exactly two faces
@@ -23,11 +32,12 @@ mean curvature
     deviation over vertices and the mean ``|H_i - H_j|`` over edges between interior
     vertices.
 surface distance
-    Exact point-to-triangle distance, :func:`workbench.surface.closest.point_to_surface_mm` (the
-    workbench's one distance function: Open3D's Embree scene picks the triangle, the distance
-    is float64). Mesh-to-mesh distances sample the source at its vertices,
-    edge midpoints and face centroids; the symmetric Hausdorff distance is the larger of
-    the two directed maxima.
+    Mesh-to-mesh distances sample the source at its vertices, edge midpoints and face
+    centroids and measure each sample's point-to-triangle distance to the other surface with
+    pymeshlab's ``get_hausdorff_distance`` (the samples handed over as a point cloud, so
+    pymeshlab samples nothing itself); the symmetric Hausdorff distance is the larger of the
+    two directed maxima. Point-to-surface distances of other points (the fit, the evaluation)
+    use :func:`workbench.surface.closest.point_to_surface_mm`.
 """
 from __future__ import annotations
 
@@ -91,18 +101,20 @@ def mesh_quality(vertices, faces) -> dict:
     (1.0, 109.4712)
     """
     vertices, faces = _check_mesh(vertices, faces)
-    aspect = aspect_ratios(vertices, faces)
+    ms = _meshset(vertices, faces)
+    aspect = _aspect_from(ms)
+    topology = ms.get_topological_measures()
     dihedral = dihedral_angles_deg(vertices, faces)
     curvature = mean_curvature(vertices, faces)
     interior = ~np.isnan(curvature)
-    edges, counts = edges_with_counts(faces)
+    edges, _ = edges_with_counts(faces)
     both = interior[edges[:, 0]] & interior[edges[:, 1]]
     edge_diff = np.abs(curvature[edges[both, 0]] - curvature[edges[both, 1]])
     return {
         "n_vertices": int(len(vertices)),
         "n_faces": int(len(faces)),
-        "n_edges": int(len(edges)),
-        "n_boundary_edges": int(np.count_nonzero(counts == 1)),
+        "n_edges": int(topology["edges_number"]),
+        "n_boundary_edges": int(topology["boundary_edges"]),
         "aspect_mean": _stat(np.mean, aspect),
         "aspect_median": _stat(np.median, aspect),
         "aspect_p95": _stat(lambda a: np.percentile(a, 95), aspect),
@@ -171,7 +183,8 @@ def aspect_ratios(vertices, faces) -> np.ndarray:
     -------
     (m,) float64
         ``R / (2 r) = a b c (a + b + c) / (16 A^2)`` >= 1; 1 for equilateral, ``inf`` for
-        zero-area triangles.
+        zero-area triangles. Computed as ``1 / q`` from pymeshlab's ``inradius/circumradius``
+        face quality ``q = 2 r / R``.
 
     Examples
     --------
@@ -181,16 +194,7 @@ def aspect_ratios(vertices, faces) -> np.ndarray:
     1.207107
     """
     vertices, faces = _check_mesh(vertices, faces)
-    tri = vertices[faces]                                           # (m, 3, 3)
-    a = np.linalg.norm(tri[:, 1] - tri[:, 2], axis=1)
-    b = np.linalg.norm(tri[:, 2] - tri[:, 0], axis=1)
-    c = np.linalg.norm(tri[:, 0] - tri[:, 1], axis=1)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    # R = abc / 4A, r = A / s with s = (a+b+c)/2  =>  R / 2r = abc (a+b+c) / 16 A^2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = a * b * c * (a + b + c) / (16.0 * area**2)
-    ratio[~(area > 0)] = np.inf
-    return ratio
+    return _aspect_from(_meshset(vertices, faces))
 
 
 def dihedral_angles_deg(vertices, faces) -> np.ndarray:
@@ -236,6 +240,15 @@ def mean_curvature(vertices, faces) -> np.ndarray:
     (n,) float64
         Unsigned mean curvature in 1 / input unit; NaN on boundary vertices, vertices in no
         face, and vertices whose incident area is zero.
+
+    Notes
+    -----
+    Stays numpy: pymeshlab's ``compute_scalar_by_discrete_curvature_per_vertex`` ("Mean
+    Curvature") is the same cotangent formula divided by Meyer's mixed Voronoi area instead of
+    the barycentric third used here (its value times mixed / barycentric area matches this one
+    to a median 7e-8 relative), so on the 3448-vertex ground-truth face its mean over interior
+    vertices is 0.0438 against this 0.0541 1/mm (-19 %), per vertex a median 26 % off; the
+    numbers would no longer compare with earlier ``quality.json`` files.
 
     Examples
     --------
@@ -283,9 +296,9 @@ def surface_distance(a_vertices, a_faces, b_vertices, b_faces) -> SurfaceDistanc
     """Directed and symmetric (Hausdorff) distances between two triangle surfaces.
 
     Each mesh is sampled at its vertices, edge midpoints and face centroids, and the
-    samples are measured against the other surface (point-to-triangle), so the result is
-    exact wherever the farthest point is one of those samples (e.g. parallel planes) and a
-    lower bound otherwise.
+    samples are measured against the other surface (point-to-triangle, pymeshlab's
+    ``get_hausdorff_distance``), so the result is exact wherever the farthest point is one of
+    those samples (e.g. parallel planes) and a lower bound otherwise.
 
     Parameters
     ----------
@@ -306,13 +319,50 @@ def surface_distance(a_vertices, a_faces, b_vertices, b_faces) -> SurfaceDistanc
     """
     a_vertices, a_faces = _check_mesh(a_vertices, a_faces, "a_vertices", "a_faces")
     b_vertices, b_faces = _check_mesh(b_vertices, b_faces, "b_vertices", "b_faces")
-    from workbench.surface.closest import point_to_surface_mm
-
-    d_ab = point_to_surface_mm(_samples(a_vertices, a_faces), b_vertices, b_faces)
-    d_ba = point_to_surface_mm(_samples(b_vertices, b_faces), a_vertices, a_faces)
+    d_ab = _sample_distances(_samples(a_vertices, a_faces), b_vertices, b_faces)
+    d_ba = _sample_distances(_samples(b_vertices, b_faces), a_vertices, a_faces)
     return SurfaceDistance(hausdorff=float(max(d_ab.max(), d_ba.max())),
                            mean_a_to_b=float(d_ab.mean()), mean_b_to_a=float(d_ba.mean()),
                            max_a_to_b=float(d_ab.max()), max_b_to_a=float(d_ba.max()))
+
+
+def _meshset(vertices: np.ndarray, faces: np.ndarray):
+    """A pymeshlab MeshSet holding a copy of one mesh (filters below change its scalars only)."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))
+    return ms
+
+
+def _aspect_from(ms) -> np.ndarray:
+    """R / 2r per face of the MeshSet's current mesh; overwrites its per-face scalar."""
+    ms.compute_scalar_by_aspect_ratio_per_face(metric="inradius/circumradius")   # q = 2r / R, 0 if degenerate
+    q = np.asarray(ms.current_mesh().face_scalar_array(), np.float64)
+    with np.errstate(divide="ignore"):
+        return 1.0 / q                                                      # 1 / 0 = inf
+
+
+def _sample_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(k,) float64 distance of each point to the surface (vertices, faces), by pymeshlab."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points))                        # 0: the samples
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))   # 1: the surface
+    span = np.ptp(np.vstack([points, vertices]), axis=0)
+    # samplenum = every point (fewer subsamples them); maxdist beyond any distance (farther
+    # samples are dropped); savesample adds meshes 2 (closest points) and 3 (the samples,
+    # distance as vertex scalar, float64: the returned dict's max / mean are float32)
+    ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleedge=False,
+                              samplefauxedge=False, sampleface=False, samplenum=len(points),
+                              maxdist=pymeshlab.PureValue(2.0 * float(np.linalg.norm(span)) + 1.0),
+                              savesample=True)
+    samples = ms.mesh(ms.mesh_number() - 1)
+    d = np.asarray(samples.vertex_scalar_array(), np.float64)
+    if samples.vertex_number() != len(points) or not np.array_equal(samples.vertex_matrix(), points):
+        raise RuntimeError(f"pymeshlab's samples are not the {len(points)} points given (order or count)")
+    return d
 
 
 def _check_mesh(vertices, faces, vertices_name="vertices", faces_name="faces"):
