@@ -564,7 +564,6 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     """
     import cv2
 
-    from workbench.render.rendering import sample_bilinear
     from workbench.surface.closest import MeshScene
 
     v, f = check_mesh(vertices_left, faces)
@@ -640,45 +639,106 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         unoccluded = inside & (z_plane <= np.take(zb.ravel(), pix) + tol) & np.take(interior.ravel(), pix)
         per_view.append((view, px, cos, inside, unoccluded))
 
-    flipped = False
-    all_cos = np.concatenate([c[u] for _, _, c, _, u in per_view])
-    if all_cos.size and np.median(all_cos) < 0:
-        flipped = True  # winding reversed: normals point into the head
+    # winding reversed (normals into the head) when the median cosine over the unoccluded texels
+    # of all views is negative: decided from counts, without gathering and sorting them
+    flipped = _median_below_zero([(c, u) for _, _, c, _, u in per_view])
 
     k = len(chart_idx)
     wsum = np.zeros(k, np.float32)                                 # per chart texel
     acc = np.zeros((k, 3), np.float32)
     weights, stats = {}, {"size_px": S, "size_source": "config" if config.size_px is not None else "auto",
                           "chart_texels": int(k), "normals_flipped": flipped}
+    first = True
     for view, px, cos, inside, unoccluded in per_view:
         c = -cos if flipped else cos
         ok = unoccluded & (c > config.min_cos)
-        cc = np.clip(c[ok], 0, 1)
+        idx = np.flatnonzero(ok)
+        cc = np.clip(c[idx], 0, 1)
         wgt = (cc * cc if config.blend_power == 2 else cc ** config.blend_power).astype(np.float32)
-        sample = sample_bilinear(view.image_rgb.astype(np.float32), px[ok])   # float: no rounding
+        sample = _sample_rgb(view.image_rgb, px[idx])              # float: no rounding
         sample *= wgt[:, None]
-        acc[ok] += sample
-        wsum[ok] += wgt
+        if first:                                                  # 0 + x = x: assign, no gather
+            acc[idx] = sample
+            wsum[idx] = wgt
+            first = False
+        else:
+            acc[idx] += sample
+            wsum[idx] += wgt
         wimg = np.zeros(S * S, np.float32)
-        wimg[chart_idx[ok]] = wgt
+        wimg[chart_idx[idx]] = wgt
         weights[view.name] = wimg.reshape(S, S)
         stats[f"{view.name}_in_image_fraction"] = float(inside.mean()) if len(inside) else 0.0
         stats[f"{view.name}_visible_fraction"] = float(ok.mean()) if len(ok) else 0.0
-    seen_k = wsum > 0
-    if not seen_k.any():
+    seen_k = np.flatnonzero(wsum > 0)
+    if not len(seen_k):
         raise StageError("texturing", f"no texel of the {k} on the mesh is visible in any of "
                          f"{len(views)} views (mesh behind the cameras or outside the images?)")
-    texture = np.zeros((S * S, 3), np.float32)
-    texture[chart_idx[seen_k]] = acc[seen_k] / wsum[seen_k, None]
-    texture = texture.reshape(S, S, 3)
-    seen = np.zeros(S * S, bool)
-    seen[chart_idx[seen_k]] = True
-    seen = seen.reshape(S, S)
+    colour = acc[seen_k] / wsum[seen_k, None]                      # (q, 3) the seen texels
+    seen_idx = chart_idx[seen_k]
     if config.fill == "pushpull":
-        texture = push_pull_fill(texture, seen)
-    stats["seen_fraction_of_chart"] = float(seen[chart].mean())
-    stats["filled_texels_on_chart"] = int((chart & ~seen).sum())
-    return BakeResult(np.clip(np.rint(texture), 0, 255).astype(np.uint8), chart.copy(), seen, weights, stats)
+        # colour * weight and weight per texel, as push_pull_fill would build them
+        cw = np.zeros((S * S, 4), np.float32)
+        cw[seen_idx, :3] = colour
+        cw[seen_idx, 3] = 1.0
+        texture = _to_uint8(_pull_push(cw.reshape(S, S, 4), 3))
+    else:
+        texture = np.zeros((S, S, 3), np.uint8)
+    texture.reshape(-1, 3)[seen_idx] = _to_uint8(colour)           # known texels as they are
+    seen = np.zeros(S * S, bool)
+    seen[seen_idx] = True
+    seen = seen.reshape(S, S)
+    stats["seen_fraction_of_chart"] = float(len(seen_k) / k)
+    stats["filled_texels_on_chart"] = int(k - len(seen_k))
+    return BakeResult(texture, chart.copy(), seen, weights, stats)
+
+
+def _to_uint8(values: np.ndarray) -> np.ndarray:
+    """float -> uint8 as ``np.clip(np.rint(values), 0, 255)`` (round half to even)."""
+    return np.clip(np.rint(values), 0, 255).astype(np.uint8)
+
+
+def _median_below_zero(values_and_masks) -> bool:
+    """``np.median(concatenate([v[m] for v, m in ...])) < 0``, from counts: the median is below
+    zero when more than half the values are; at an even split it is the mean of the largest
+    negative and the smallest non-negative value."""
+    n = neg = 0
+    for vals, m in values_and_masks:
+        n += int(np.count_nonzero(m))
+        neg += int(np.count_nonzero(m & (vals < 0)))
+    if n == 0:
+        return False
+    if n % 2 or neg != n // 2:
+        return neg > n // 2
+    a = max(float(vals[m & (vals < 0)].max(initial=-np.inf)) for vals, m in values_and_masks)
+    b = min(float(vals[m & (vals >= 0)].min(initial=np.inf)) for vals, m in values_and_masks)
+    dtype = np.result_type(*(vals.dtype for vals, _ in values_and_masks))
+    return bool(np.median(np.array([a, b], dtype)) < 0)
+
+
+def _sample_rgb(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """(q, 2) float32 raw pixel positions -> (q, 3) float32 bilinear samples of a uint8 image,
+    border replicated: :func:`workbench.render.rendering.sample_bilinear` of the image as
+    float32, converting only the box around the positions (the taps and the border stay the
+    same: the box has a 2-px margin and keeps the image edge where it reaches it)."""
+    import cv2
+
+    q = len(px)
+    if q == 0:
+        return np.zeros((0, 3), np.float32)
+    h, w = image_rgb.shape[:2]
+    lo = np.floor(px.min(0)).astype(np.int64) - 2
+    hi = np.ceil(px.max(0)).astype(np.int64) + 2
+    x0, y0 = min(max(int(lo[0]), 0), w - 1), min(max(int(lo[1]), 0), h - 1)
+    x1, y1 = max(min(int(hi[0]), w - 1), x0), max(min(int(hi[1]), h - 1), y0)
+    crop = image_rgb[y0:y1 + 1, x0:x1 + 1].astype(np.float32)
+    cols = 1024
+    rows = -(-q // cols)
+    maps = np.zeros((rows * cols, 2), np.float32)
+    maps[:q] = px
+    if x0 or y0:
+        maps[:q] -= np.array([x0, y0], np.float32)                 # exact: integer shifts
+    out = cv2.remap(crop, maps.reshape(rows, cols, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(rows * cols, 3)[:q]
 
 
 def auto_texture_size(vertices_left, faces, uvs, views, max_texel_px: float = 0.75) -> int:
@@ -761,8 +821,6 @@ def push_pull_fill(image, known) -> np.ndarray:
     >>> float(push_pull_fill(img, k).min())
     8.0
     """
-    import cv2
-
     img = np.asarray(image, np.float32)
     squeeze = img.ndim == 2
     if squeeze:
@@ -775,6 +833,16 @@ def push_pull_fill(image, known) -> np.ndarray:
     nc = img.shape[2]
     # pull: weighted 2x2 sums; colour and weight travel together as the last channel
     cw = np.concatenate([img * m[:, :, None], m[:, :, None].astype(np.float32)], axis=2)
+    out = np.where(m[:, :, None], img, _pull_push(cw, nc))
+    return out[:, :, 0] if squeeze else out
+
+
+def _pull_push(cw: np.ndarray, nc: int) -> np.ndarray:
+    """The pyramid of :func:`push_pull_fill`: ``cw`` (h, w, nc + 1) float32 holds colour times
+    weight and the weight (0 or 1); returns (h, w, nc) float32, what each pixel takes when it
+    is unknown (the known pixels are the caller's to keep)."""
+    import cv2
+
     levels = [cw]
     while max(levels[-1].shape[:2]) > 1:
         c = levels[-1]
@@ -793,14 +861,12 @@ def push_pull_fill(image, known) -> np.ndarray:
         up = cv2.resize(filled, (2 * filled.shape[1], 2 * filled.shape[0]), interpolation=cv2.INTER_LINEAR)
         up = up.reshape(2 * filled.shape[0], 2 * filled.shape[1], -1)[:h, :w]
         if level == 0:                # weights 0 or 1 here: the known pixels are kept as they are
-            filled = up
-            break
+            return up
         wt = c[:, :, nc:]
         mean = c[:, :, :nc] / np.maximum(wt, 1e-30)
         alpha = np.minimum(wt, 1.0)   # a level's pixel with any full weight is kept
         filled = alpha * mean + (1 - alpha) * up
-    out = np.where(m[:, :, None], img, filled)
-    return out[:, :, 0] if squeeze else out
+    return filled
 
 
 # ----------------------------------------------------------------------------- high level
