@@ -57,6 +57,10 @@ class FitConfig:
                                        # measured no better on the dev set)
     surface_rounds: int = 4            # fine mode: rounds against the closest surface points
     surface_gate_mm: float = 4.0       # fine mode: corners farther from the surface are ignored
+    border_gate_mm: float = 12.0       # fine mode: ... except past the mesh border, where a corner
+                                       # within surface_gate_mm of the border's tangent plane is kept
+                                       # up to this far (it says how far the face extends: a chin
+                                       # longer than the template's)
     min_matches: int = 20              # fewer matched vertices than this is a StageError
     correspondence: CorrespondenceConfig = field(default_factory=CorrespondenceConfig)
 
@@ -278,9 +282,10 @@ def _surface_round(template: Template, D, prior, alpha, offsets, T, P, kp_idx, l
     d = np.linalg.norm(r3, axis=1)
     fn = face_normals(verts, faces[fid])
     along = np.abs(np.sum(fn * r3, axis=1))
-    keep = d < config.surface_gate_mm
-    inside = keep & (along >= 0.8 * d)         # corner over the surface: point-to-plane
-    beyond = keep & ~inside                    # corner off the border: point-to-point
+    over = along >= 0.8 * d
+    inside = over & (d < config.surface_gate_mm)          # corner over the surface: point-to-plane
+    beyond = ~over & (along < config.surface_gate_mm) & (d < config.border_gate_mm)  # off the border:
+    keep = inside | beyond                                                          # point-to-point
     if inside.sum() < config.min_matches:
         raise StageError("fit", f"{int(inside.sum())} corners lie within {config.surface_gate_mm} mm of the fitted "
                          f"surface, need >= {config.min_matches}")
