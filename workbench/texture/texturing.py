@@ -585,10 +585,13 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     scene = MeshScene(v, f)                                        # one BVH for every view (left frame)
     used = v[np.unique(f)]
 
-    per_view = []
+    per_view, stats_levels = [], {}
     for view in views:
-        h, w = view.image_rgb.shape[:2]
-        cam = view.camera
+        # sample the pyramid level whose pixels match the texels (a large image and a small
+        # texture would otherwise cost rays and alias in proportion to the image's pixels)
+        level = _pyramid_level(v, f, uv, view, S)
+        image, Kl, mask, cam = _view_level(view, level)
+        h, w = image.shape[:2]
         rigid = np.array_equal(view.R, np.eye(3))                  # parallel rigs: nothing to rotate
         R32 = view.R.astype(np.float32)
         off = (view.R @ c0 + view.t).astype(np.float32)
@@ -600,7 +603,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         z = Xc[:, 2]
         front = z > 0
         with np.errstate(divide="ignore", invalid="ignore"):
-            px = _project_cam_f32(Xc, view.K, view.dist)           # (k, 2) raw pixels
+            px = _project_cam_f32(Xc, Kl, view.dist)               # (k, 2) raw pixels
         px = np.where(front[:, None] & np.isfinite(px), px, np.float32(-1e9))
         nc = nrm if rigid else nrm @ R32.T                         # (k, 3) unit normals, camera frame
         cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(np.sqrt(np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
@@ -617,15 +620,15 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         zb, norm_xy = _first_hit_depth(scene, cam, used, need, want_normalised=bool(np.any(view.dist)))
         # pixels whose 3x3 neighbourhood is all mesh: silhouette pixels mix in the background
         interior = np.isfinite(zb)
-        if view.mask is not None:
-            interior &= view.mask
+        if mask is not None:
+            interior &= mask
         interior = cv2.erode(interior.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
         # depth at which the nearest pixel's own ray (camera z = 1) meets the texel's triangle
         # plane n . x = c: the texel is not on that ray, so its own depth would carry the slope
         if norm_xy is not None:                                    # lens model: the cast's own rays
             xn, yn = np.take(norm_xy[0], pix), np.take(norm_xy[1], pix)
         else:
-            Ki = np.linalg.inv(view.K).astype(np.float32)
+            Ki = np.linalg.inv(Kl).astype(np.float32)
             rowf, colf = row.astype(np.float32), col.astype(np.float32)
             yn = Ki[1, 1] * rowf + Ki[1, 2]
             xn = Ki[0, 0] * colf + Ki[0, 1] * rowf + Ki[0, 2]
@@ -637,11 +640,12 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         with np.errstate(divide="ignore", invalid="ignore"):
             z_plane = np.where(np.abs(den) > 1e-6 * np.abs(num) / np.maximum(np.abs(z), 1e-30), num / den, z)
         unoccluded = inside & (z_plane <= np.take(zb.ravel(), pix) + tol) & np.take(interior.ravel(), pix)
-        per_view.append((view, px, cos, inside, unoccluded))
+        per_view.append((view, image, px, cos, inside, unoccluded))
+        stats_levels[view.name] = level
 
     # winding reversed (normals into the head) when the median cosine over the unoccluded texels
     # of all views is negative: decided from counts, without gathering and sorting them
-    flipped = _median_below_zero([(c, u) for _, _, c, _, u in per_view])
+    flipped = _median_below_zero([(c, u) for _, _, _, c, _, u in per_view])
 
     k = len(chart_idx)
     wsum = np.zeros(k, np.float32)                                 # per chart texel
@@ -649,13 +653,13 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     weights, stats = {}, {"size_px": S, "size_source": "config" if config.size_px is not None else "auto",
                           "chart_texels": int(k), "normals_flipped": flipped}
     first = True
-    for view, px, cos, inside, unoccluded in per_view:
+    for view, image, px, cos, inside, unoccluded in per_view:
         c = -cos if flipped else cos
         ok = unoccluded & (c > config.min_cos)
         idx = np.flatnonzero(ok)
         cc = np.clip(c[idx], 0, 1)
         wgt = (cc * cc if config.blend_power == 2 else cc ** config.blend_power).astype(np.float32)
-        sample = _sample_rgb(view.image_rgb, px[idx])              # float: no rounding
+        sample = _sample_rgb(image, px[idx])                       # float: no rounding
         sample *= wgt[:, None]
         if first:                                                  # 0 + x = x: assign, no gather
             acc[idx] = sample
@@ -669,6 +673,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         weights[view.name] = wimg.reshape(S, S)
         stats[f"{view.name}_in_image_fraction"] = float(inside.mean()) if len(inside) else 0.0
         stats[f"{view.name}_visible_fraction"] = float(ok.mean()) if len(ok) else 0.0
+        stats[f"{view.name}_pyramid_level"] = stats_levels[view.name]
     seen_k = np.flatnonzero(wsum > 0)
     if not len(seen_k):
         raise StageError("texturing", f"no texel of the {k} on the mesh is visible in any of "
@@ -690,6 +695,43 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     stats["seen_fraction_of_chart"] = float(len(seen_k) / k)
     stats["filled_texels_on_chart"] = int(k - len(seen_k))
     return BakeResult(texture, chart.copy(), seen, weights, stats)
+
+
+def _pyramid_level(v, f, uv, view: View, S: int) -> int:
+    """The image pyramid level a bake of size ``S`` samples ``view`` at: 0 while the median
+    texel covers less than 2 pixels, else ``floor(log2(footprint))`` (the footprint at that
+    level is 1-2 pixels, as a bilinear lookup wants), keeping the level at least 16 pixels."""
+    r = _median_px_per_uv(v, f, uv, view)
+    if r is None or r / S < 2.0:
+        return 0
+    level = int(math.floor(math.log2(r / S)))
+    h, w = view.image_rgb.shape[:2]
+    while level > 0 and min(h, w) >> level < 16:
+        level -= 1
+    return level
+
+
+def _view_level(view: View, level: int):
+    """``(image, K, mask, camera)`` of ``view`` at pyramid ``level``: level 0 is the view itself
+    (uint8 image); level L is ``cv2.pyrDown`` applied L times to the float32 image, whose pixel
+    ``i`` is centred on pixel ``2^L i`` of the original, so ``K`` scales by ``2^-L`` (centre
+    included) and the mask keeps every ``2^L``-th pixel; the lens model is unchanged."""
+    if level == 0:
+        return view.image_rgb, view.K, view.mask, view.camera
+    import cv2
+
+    from workbench.render.rendering import ViewCamera
+
+    img = view.image_rgb.astype(np.float32)
+    for _ in range(level):
+        img = cv2.pyrDown(img)
+    s = 2.0 ** -level
+    K = np.diag([s, s, 1.0]) @ view.K
+    step = 2 ** level
+    mask = None if view.mask is None else np.ascontiguousarray(view.mask[::step, ::step])
+    cam_from_left = np.eye(4)
+    cam_from_left[:3, :3], cam_from_left[:3, 3] = view.R, view.t
+    return img, K, mask, ViewCamera(K, cam_from_left, img.shape[1], img.shape[0], view.dist)
 
 
 def _to_uint8(values: np.ndarray) -> np.ndarray:
@@ -726,17 +768,20 @@ def _sample_rgb(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
     if q == 0:
         return np.zeros((0, 3), np.float32)
     h, w = image_rgb.shape[:2]
-    lo = np.floor(px.min(0)).astype(np.int64) - 2
-    hi = np.ceil(px.max(0)).astype(np.int64) + 2
-    x0, y0 = min(max(int(lo[0]), 0), w - 1), min(max(int(lo[1]), 0), h - 1)
-    x1, y1 = max(min(int(hi[0]), w - 1), x0), max(min(int(hi[1]), h - 1), y0)
-    crop = image_rgb[y0:y1 + 1, x0:x1 + 1].astype(np.float32)
     cols = 1024
     rows = -(-q // cols)
     maps = np.zeros((rows * cols, 2), np.float32)
     maps[:q] = px
-    if x0 or y0:
-        maps[:q] -= np.array([x0, y0], np.float32)                 # exact: integer shifts
+    mx, my = maps[:q, 0], maps[:q, 1]                              # 1-D reductions: fast
+    x0 = min(max(int(math.floor(mx.min())) - 2, 0), w - 1)
+    y0 = min(max(int(math.floor(my.min())) - 2, 0), h - 1)
+    x1 = max(min(int(math.ceil(mx.max())) + 2, w - 1), x0)
+    y1 = max(min(int(math.ceil(my.max())) + 2, h - 1), y0)
+    crop = image_rgb[y0:y1 + 1, x0:x1 + 1].astype(np.float32)
+    if x0:
+        mx -= np.float32(x0)                                       # exact: integer shifts
+    if y0:
+        my -= np.float32(y0)
     out = cv2.remap(crop, maps.reshape(rows, cols, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(rows * cols, 3)[:q]
 
@@ -757,24 +802,33 @@ def auto_texture_size(vertices_left, faces, uvs, views, max_texel_px: float = 0.
     v, f = check_mesh(vertices_left, faces)
     uv = _checks.as_array(uvs, "uvs", (len(v), 2))
 
+    best = 0.0
+    for view in views:
+        r = _median_px_per_uv(v, f, uv, view)
+        if r is not None:
+            best = max(best, r)
+    need = best / max_texel_px                                     # texels per unit of UV
+    return int(min(4096, max(256, 2 ** math.ceil(math.log2(max(need, 1.0))))))
+
+
+def _median_px_per_uv(v, f, uv, view: View) -> float | None:
+    """Pixels per unit of UV (linear) of the median texel of ``view``, area-weighted over the
+    triangles in front of the camera; None when none is."""
+
     def area(q):                                                   # (m, 3, 2) -> (m,)
         return 0.5 * np.abs((q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1])
                             - (q[:, 2, 0] - q[:, 0, 0]) * (q[:, 1, 1] - q[:, 0, 1]))
 
     a_uv = area(uv[f])
-    best = 0.0
-    for view in views:
-        vc = view.to_cam(v)
-        ok = (vc[f, 2] > 0).all(1) & (a_uv > 1e-12)
-        if not ok.any():
-            continue
-        a_px = area(view.project(v)[f[ok]])
-        r = np.sqrt(a_px / a_uv[ok])                                # pixels per unit of UV
-        order = np.argsort(r, kind="stable")
-        cw = np.cumsum(a_uv[ok][order])
-        best = max(best, float(r[order][np.searchsorted(cw, 0.5 * cw[-1])]))
-    need = best / max_texel_px                                     # texels per unit of UV
-    return int(min(4096, max(256, 2 ** math.ceil(math.log2(max(need, 1.0))))))
+    vc = view.to_cam(v)
+    ok = (vc[f, 2] > 0).all(1) & (a_uv > 1e-12)
+    if not ok.any():
+        return None
+    a_px = area(view.project(v)[f[ok]])
+    r = np.sqrt(a_px / a_uv[ok])                                    # pixels per unit of UV
+    order = np.argsort(r, kind="stable")
+    cw = np.cumsum(a_uv[ok][order])
+    return float(r[order][np.searchsorted(cw, 0.5 * cw[-1])])
 
 
 def _project_cam_f32(p_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
