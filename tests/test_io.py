@@ -120,3 +120,55 @@ def test_dev_captures_read(dev_data):
         cap = io.read_capture(subject / "capture")
         assert cap.left_rgb.shape == (480, 640, 3)
         assert cap.calib.rig in ("parallel", "general")
+
+
+def test_gray_reader_matches_rgb_reader_and_checks_alike(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(1)
+    imgs = {"rgb.png": rng.integers(0, 255, (20, 30, 3), dtype=np.uint8),
+            "grey.png": rng.integers(0, 255, (20, 30), dtype=np.uint8),
+            "rgba.png": rng.integers(0, 255, (20, 30, 4), dtype=np.uint8)}
+    for name, im in imgs.items():
+        cv2.imwrite(str(tmp_path / name), im)
+        gray = io.read_image_gray(tmp_path / name)
+        assert gray.shape == (20, 30) and gray.dtype == np.uint8
+        np.testing.assert_array_equal(gray, cv2.cvtColor(io.read_image_rgb(tmp_path / name), cv2.COLOR_RGB2GRAY))
+        assert io.image_size_px(tmp_path / name) == (30, 20)
+    with pytest.raises(io.CaptureError, match=r"rgb.png: image is 30x20 px = 0.0 MP; at most"):
+        io.read_image_gray(tmp_path / "rgb.png", max_pixels=100)
+    with pytest.raises(io.CaptureError, match=r"rgb.png: image is 30x20 px"):
+        io.image_size_px(tmp_path / "rgb.png", max_pixels=100)
+    cv2.imwrite(str(tmp_path / "deep.png"), imgs["grey.png"].astype(np.uint16) * 257)
+    with pytest.raises(io.CaptureError, match="deep.png: expected 8-bit pixels"):
+        io.read_image_gray(tmp_path / "deep.png")
+    (tmp_path / "x.bmp").write_bytes(b"BM not really")
+    assert io.image_size_px(tmp_path / "x.bmp") is None          # not PNG/JPEG: known once decoded
+    with pytest.raises(io.CaptureError, match="x.bmp: not a readable image"):
+        io.read_image_gray(tmp_path / "x.bmp")
+
+
+def test_reconstruct_params_read_and_rejected(tmp_path):
+    from workbench.fit import template
+
+    assert io.TEMPLATE_VARIANTS == template.TEMPLATE_VARIANTS        # io keeps its own copy (no fit import)
+    p = tmp_path / "params.json"
+    good = {"template": "paper", "camera_from_template": {"R": np.diag([1.0, -1, -1]).tolist(), "t": [1, 2, 600],
+                                                          "scale": 1.1}, "other": 1}
+    io.write_json(p, good)
+    r = io.read_reconstruct_params(p)
+    assert r.template == "paper" and r.scale == 1.1 and r.t.tolist() == [1, 2, 600] and r.data["other"] == 1
+    for edit, field in ((lambda d: d.pop("template"), "template"),
+                        (lambda d: d["camera_from_template"].update(R=np.diag([1.0, 1, -1]).tolist()),
+                         "camera_from_template.R"),
+                        (lambda d: d["camera_from_template"].update(t=[0, 0]), "camera_from_template.t"),
+                        (lambda d: d["camera_from_template"].update(scale=True), "camera_from_template.scale"),
+                        (lambda d: d.update(camera_from_template=None), "camera_from_template")):
+        d = json.loads(json.dumps(good))
+        edit(d)
+        io.write_json(p, d)
+        with pytest.raises(io.CaptureError) as e:
+            io.read_reconstruct_params(p)
+        assert e.value.field == field and e.value.file == str(p) and "params.json" in str(e.value)
+    with pytest.raises(io.CaptureError, match="params.json is missing"):
+        io.read_reconstruct_params(tmp_path / "nowhere" / "params.json")

@@ -271,9 +271,9 @@ def check_face_image_size(path: Path, img: np.ndarray) -> None:
                            f"to hold a face", file=path)
 
 
-def read_image_rgb(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
-    """Read an 8-bit image as (h, w, 3) uint8 RGB; CaptureError if missing, unreadable or above
-    ``max_pixels`` (checked from the PNG/JPEG header before decoding)."""
+def _decode_image(path: Path, max_pixels: int) -> np.ndarray:
+    """The image at ``path`` as OpenCV decodes it (8-bit, 1, 3 or 4 channels), with every check
+    of :func:`read_image_rgb` made (file, bytes, header pixel count, decode, dtype)."""
     import cv2
 
     path = check_input_file(path, "an image file")
@@ -295,6 +295,15 @@ def read_image_rgb(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray
     _check_pixels(path, img.shape[1], img.shape[0], max_pixels)
     if img.dtype != np.uint8:
         raise CaptureError(f"{path}: expected 8-bit pixels; got {img.dtype}", file=path)
+    return img
+
+
+def read_image_rgb(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """Read an 8-bit image as (h, w, 3) uint8 RGB; CaptureError if missing, unreadable or above
+    ``max_pixels`` (checked from the PNG/JPEG header before decoding)."""
+    import cv2
+
+    img = _decode_image(path, max_pixels)
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     elif img.shape[2] == 4:
@@ -302,6 +311,32 @@ def read_image_rgb(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray
     else:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     return img
+
+
+def read_image_gray(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """Read an 8-bit image as (h, w) uint8 luminance (the checks of :func:`read_image_rgb`);
+    the same grey levels as ``RGB2GRAY`` of :func:`read_image_rgb`, at a third of the memory."""
+    import cv2
+
+    img = _decode_image(path, max_pixels)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 2:
+        return img
+    return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+
+
+def image_size_px(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[int, int] | None:
+    """(width, height) of an image file from its PNG/JPEG header, without decoding, after the
+    file checks and the pixel limit; None for other formats (decode them to know)."""
+    path = check_input_file(path, "an image file")
+    try:
+        wh = image_header_size(path)
+    except OSError as exc:
+        raise CaptureError(f"{path}: image file is not readable ({exc})", file=path) from exc
+    if wh is not None:
+        _check_pixels(path, *wh, max_pixels)
+    return wh
 
 
 def _matrix(d: dict, key: str, shape: tuple, path: Path) -> np.ndarray:
@@ -483,6 +518,55 @@ def read_capture(capture_dir: Path) -> Capture:
     lm_l, lm_r = read_landmarks(capture_dir / "landmarks.json", calib.image_size_px)
     check_parallel_rows(capture_dir / "landmarks.json", calib, lm_l, lm_r)
     return Capture(capture_dir, left, right, calib, lm_l, lm_r)
+
+
+# ----------------------------------------------------------------------------- reconstruct folders
+
+TEMPLATE_VARIANTS = ("full", "paper")    # as workbench.fit.template (not imported: io stays light)
+
+
+@dataclass(frozen=True, eq=False)
+class ReconstructParams:
+    """What a consumer of a reconstruct output folder needs from its ``params.json``.
+
+    template : "full" | "paper"
+    R, t, scale : camera_from_template, ``x_cam = scale * R x_template + t`` (R a rotation, t mm)
+    data : the whole params.json object
+    """
+
+    path: Path
+    template: str
+    R: np.ndarray
+    t: np.ndarray
+    scale: float
+    data: dict
+
+
+def read_reconstruct_params(path: Path) -> ReconstructParams:
+    """Read and check a reconstruct folder's ``params.json`` (CaptureError naming file and field)."""
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
+        raise CaptureError(f"{path}: params.json is missing (is {path.parent} a reconstruct output folder?)", file=path)
+    d = read_json(path)
+    variant = d.get("template")
+    if variant not in TEMPLATE_VARIANTS:
+        got = "nothing (missing)" if "template" not in d else _short(variant, 40)
+        raise CaptureError(f"{path}: 'template' must be \"full\" or \"paper\"; got {got}", file=path, field="template")
+    cft = d.get("camera_from_template")
+    if not isinstance(cft, dict):
+        got = "nothing (missing)" if "camera_from_template" not in d else f"a JSON {_json_type_name(type(cft))}"
+        raise CaptureError(f"{path}: 'camera_from_template' must be an object {{R, t, scale}}; got {got}",
+                           file=path, field="camera_from_template")
+    R = numeric_array(cft.get("R"), (3, 3), path, "camera_from_template.R")
+    if not rotation_is_valid(R, 1e-4):
+        raise CaptureError(f"{path}: 'camera_from_template.R' is not a rotation (R R^T = I, det R = +1); got "
+                           f"{_short(R.round(4).tolist())}", file=path, field="camera_from_template.R")
+    t = numeric_array(cft.get("t"), (3,), path, "camera_from_template.t")
+    scale = cft.get("scale")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+        raise CaptureError(f"{path}: 'camera_from_template.scale' must be a positive number; got {_short(scale, 40)}",
+                           file=path, field="camera_from_template.scale")
+    return ReconstructParams(path, variant, R, t, float(scale), d)
 
 
 # ----------------------------------------------------------------------------- writing
