@@ -10,7 +10,8 @@ the bundled sample):
 
 - ``core``    : timings.json ``total`` of a reconstruct without texture or report (the method);
 - ``texture`` : timings.json ``texture`` (bake plus writing face.obj / face_texture.png), with
-                the bake alone and the texture's PNG encoding beside it;
+                the bake alone (median of 5 bakes of the same reconstruction) and the texture's
+                PNG encoding beside it;
 - ``report``  : wall time of a reconstruct with texture and report minus one without the report
                 (all figures and the HTML), with the share spent encoding PNGs in
                 ``io.write_image_rgb`` beside it (timed by wrapping it for this measurement).
@@ -88,7 +89,7 @@ class _PngTimer:
         self._io.write_image_rgb = self._orig
 
 
-def bench_capture(capture_dir: Path, out: Path) -> dict:
+def bench_capture(capture_dir: Path, out: Path, bake_repeats: int = 5) -> dict:
     from workbench.cli import reconstruct as reconstruct_pipeline
 
     from workbench import io
@@ -110,13 +111,15 @@ def bench_capture(capture_dir: Path, out: Path) -> dict:
     timings = json.loads((bare / "timings.json").read_text())
     # the bake alone, and the PNG encoding of its texture, on the same reconstruction
     rec = reconstruct(capture, build_config("relaxation", "fine", "full"))
-    t0 = time.perf_counter()
-    tm = texturing.texture_mesh(rec.vertices_cam_mm, rec.template.faces,
-                                [texturing.left_view(capture, rec.sparse.skin_left.mask)]
-                                + ([texturing.right_view(capture, mask=rec.sparse.skin_right.mask)]
-                                   if capture.calib.R_right_from_left is not None else []),
-                                rec.template)
-    t_bake = time.perf_counter() - t0
+    views = [texturing.left_view(capture, rec.sparse.skin_left.mask)] + (
+        [texturing.right_view(capture, mask=rec.sparse.skin_right.mask)]
+        if capture.calib.R_right_from_left is not None else [])
+    bakes = []
+    for _ in range(bake_repeats):         # one bake is ~0.1 s: a single timing is mostly noise
+        t0 = time.perf_counter()
+        tm = texturing.texture_mesh(rec.vertices_cam_mm, rec.template.faces, views, rec.template)
+        bakes.append(time.perf_counter() - t0)
+    t_bake = statistics.median(bakes)
     t0 = time.perf_counter()
     io.write_image_rgb(out / "texture_probe.png", tm.texture_rgb)
     t_png = time.perf_counter() - t0
