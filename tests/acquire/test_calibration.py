@@ -245,12 +245,13 @@ def test_pipeline_bad_input_names_the_file(image_dir, tmp_path):
     r = _run_cli(d, "--out", tmp_path / "x.json")
     assert r.returncode == 2 and "left_00.png: has no partner right_00.png" in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "x.json").exists()
-    # wrong board size: the message says which size is there
+    assert json.loads((tmp_path / "error.json").read_text())["file"].endswith("left_00.png")
+    # wrong board size (valid images the method cannot use: exit 1): the message says which size is there
     r = _run_cli(_copy_pairs(image_dir, tmp_path / "four", range(4)), "--board", "8x6", "--out", tmp_path / "x.json")
-    assert r.returncode == 2 and "--board 9x6" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 1 and "--board 9x6" in r.stderr and "Traceback" not in r.stderr
     # too few views
     r = _run_cli(_copy_pairs(image_dir, tmp_path / "few", range(3), ("left",)), "--out", tmp_path / "x.json")
-    assert r.returncode == 2 and "need >= 4" in r.stderr
+    assert r.returncode == 1 and "need >= 4" in r.stderr
     # no images at all
     r = _run_cli(tmp_path / "nothing", "--out", tmp_path / "x.json")
     assert r.returncode == 2 and "does not exist" in r.stderr
@@ -266,7 +267,8 @@ def test_pipeline_skips_an_image_without_board_and_says_so(image_dir, tmp_path):
     calib = json.loads(out.read_text())
     assert "left_03.png" in calib["calibration"]["skipped_images"] and calib["calibration"]["n_pairs"] == 6
     r = _run_cli(d, "--out", tmp_path / "strict.json", "--strict")
-    assert r.returncode == 2 and "left_03.png" in r.stderr
+    assert r.returncode == 1 and "left_03.png" in r.stderr
+    assert json.loads((tmp_path / "error.json").read_text())["file"].endswith("left_03.png")
 
 
 # ----------------------------------------------------------------------------- shared dev set

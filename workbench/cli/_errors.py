@@ -26,7 +26,10 @@ def error_record(exc: BaseException) -> tuple[int, dict]:
             rec["field"] = exc.field
         return EXIT_INPUT, rec
     if isinstance(exc, StageError):
-        return EXIT_METHOD, {"stage": exc.stage, "error": str(exc)}
+        rec = {"stage": exc.stage, "error": str(exc)}
+        if getattr(exc, "file", None):          # a stage error about one named input (calibrate's images)
+            rec["file"] = str(exc.file)
+        return EXIT_METHOD, rec
     if isinstance(exc, ImportError):
         return EXIT_METHOD, {"stage": "landmarks", "error": str(exc)}
     msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__

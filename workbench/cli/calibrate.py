@@ -20,8 +20,14 @@ Writes, only once everything succeeded:
   the distortion models compared.
 
 Images in which the board is not found are skipped with a warning naming them (``--strict``
-makes that an error). Exit status 0 on success; 2 with a message naming the file on bad input
-(unpaired images, no board in any image / wrong board size, too few views, unreadable images).
+makes that an error). Every image goes through :mod:`workbench.io` (file checks, the pixel limit
+read from the header, decoding). Exit status (README: Exit codes) 0 on success; 2 for invalid input:
+a missing / unreadable / non-8-bit / oversized image, images of different sizes, unpaired
+``left_*`` / ``right_*`` files, bad options; 1 when the images are valid but the board cannot be
+used: not found in most images (the message names the size it finds, e.g. ``--board 9x6``), in a
+named image with ``--strict``, or in too few views or pairs (the images without it named). On
+failure ``error.json`` (``stage``, ``error``, ``file``) is written beside the ``calib.json`` path
+and nothing else: an earlier ``calib.json`` there is left as it was.
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ from workbench.cli._paths import REPO
 
 import argparse
 import logging
+import math
 import os
 import re
 import shutil
@@ -43,51 +50,107 @@ from workbench.types import StageError
 
 DEFAULT_IMAGES = REPO.parent / "shared" / "data" / "calib_dev"
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+MIN_BOARD_IMAGE_SIDE_PX = 32     # as capture images: below this no board corners can be told apart
 
 
 def find_pairs(image_dir: Path) -> tuple[list[str], dict, dict]:
     """``left_<id>`` / ``right_<id>`` files -> (ids in order, id -> left path, id -> right path).
 
-    Raises CaptureError naming the file for an unpaired image or a folder with no ``left_*``.
+    Raises CaptureError naming the file for an unpaired image, a second image of one id, or a
+    folder with no ``left_*``. Entries that are not regular files (folders, FIFOs, symlink loops)
+    are kept, so that reading them names the defect instead of calling the image unpaired.
     """
     image_dir = Path(image_dir)
     if not image_dir.is_dir():
-        raise io.CaptureError(f"{image_dir}: image folder does not exist")
+        what = "is a file, not an image folder" if image_dir.exists() else "image folder does not exist"
+        raise io.CaptureError(f"{image_dir}: {what}", file=image_dir)
     found = {"left": {}, "right": {}}
     for p in sorted(image_dir.iterdir()):
         m = re.fullmatch(r"(left|right)_(.+)", p.stem)
-        if m and p.suffix.lower() in IMAGE_EXTS and p.is_file():
+        if m and p.suffix.lower() in IMAGE_EXTS:
             side, key = m.groups()
             if key in found[side]:
                 raise io.CaptureError(f"{p}: a second {side} image with id '{key}' ({found[side][key].name}); "
-                                      "keep one file per id")
+                                      "keep one file per id", file=p)
             found[side][key] = p
     left, right = found["left"], found["right"]
     if not left:
-        raise io.CaptureError(f"{image_dir}: no left_*.png images (expected board images named left_<id>.png, "
-                              "and right_<id>.png for a stereo rig)")
+        what = f"only right_* images ({len(right)})" if right else "no left_*.png images"
+        raise io.CaptureError(f"{image_dir}: {what} (expected board images named left_<id>.png, "
+                              "and right_<id>.png for a stereo rig)", file=image_dir)
     if right:
-        for key, p in right.items():
-            if key not in left:
-                raise io.CaptureError(f"{p}: has no partner left_{key}{p.suffix} (pairs are matched by the part "
-                                      "after 'left_' / 'right_'); add it or remove this file")
-        for key, p in left.items():
-            if key not in right:
-                raise io.CaptureError(f"{p}: has no partner right_{key}{p.suffix} (pairs are matched by the part "
-                                      "after 'left_' / 'right_'); add it or remove this file")
+        alone = [(p, "left", k) for k, p in right.items() if k not in left] + \
+                [(p, "right", k) for k, p in left.items() if k not in right]     # (file, missing partner, id)
+        if alone:
+            p, partner, key = alone[0]
+            more = f"; {len(alone) - 1} more unpaired" if len(alone) > 1 else ""
+            raise io.CaptureError(f"{p}: has no partner {partner}_{key}{p.suffix} ({len(left)} left_* and "
+                                  f"{len(right)} right_* images; pairs are matched by the part after 'left_' / "
+                                  f"'right_'{more}); add it or remove this file", file=p)
     ids = sorted(left, key=lambda k: (len(k), k))
     return ids, left, right
 
 
-def _read_gray(path: Path, size: tuple[int, int] | None):
-    import cv2
+def check_image_sizes(paths: list[Path]) -> tuple[int, int] | None:
+    """The one (width, height) of all board images from their headers, before any is decoded;
+    CaptureError naming an image whose size differs from the others' (the most common size).
+    None when no header says it (formats other than PNG/JPEG are checked as they are decoded)."""
+    from collections import Counter
 
-    rgb = io.read_image_rgb(path)
-    h, w = rgb.shape[:2]
+    sizes = {p: io.image_size_px(p) for p in paths}
+    counts = Counter(wh for wh in sizes.values() if wh is not None)
+    if not counts:
+        return None
+    (w, h), n = counts.most_common(1)[0]
+    for p, wh in sizes.items():
+        if wh is not None and wh != (w, h):
+            raise io.CaptureError(f"{p}: image is {wh[0]}x{wh[1]} but {n} of the other board images are {w}x{h}; "
+                                  "all images of a calibration must come from the same camera mode", file=p)
+    return w, h
+
+
+def _read_gray(path: Path, size: tuple[int, int] | None):
+    gray = io.read_image_gray(path)
+    h, w = gray.shape[:2]
+    if min(w, h) < MIN_BOARD_IMAGE_SIDE_PX:
+        raise io.CaptureError(f"{path}: image is {w}x{h} px; a board image needs at least {MIN_BOARD_IMAGE_SIDE_PX} px "
+                              "a side", file=path)
     if size is not None and (w, h) != tuple(size):
         raise io.CaptureError(f"{path}: image is {w}x{h} but the other board images are {size[0]}x{size[1]}; "
-                              "all images of a calibration must come from the same camera mode")
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+                              "all images of a calibration must come from the same camera mode", file=path)
+    return gray
+
+
+def _missing(names: list[str]) -> str:
+    return ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+
+
+def _stage_error(message: str, file=None) -> StageError:
+    """A StageError of the calibration stage that names the image it is about (error.json ``file``)."""
+    exc = StageError("calibration", message)
+    exc.file = None if file is None else str(file)
+    return exc
+
+
+def _check_enough_views(ids, paths, dets, sides, board_name: str, min_views: int) -> None:
+    """StageError naming the images without the board when a camera, or the pairs, fall short of
+    ``min_views`` usable views (before any calibration runs)."""
+    for side in sides:
+        miss = [paths[side][k] for i, k in enumerate(ids) if dets[side][i] is None]
+        if len(ids) - len(miss) < min_views:
+            cam = side if len(sides) == 2 else "camera"
+            where = f"; not found in {_missing([m.name for m in miss])}" if miss else ""
+            raise _stage_error(f"{cam}: a {board_name} was found in {len(ids) - len(miss)} of the {len(ids)} "
+                               f"{side}_* images, need >= {min_views} (--min-views){where}: take more views with "
+                               "the whole board in sight", miss[0] if miss else None)
+    if len(sides) == 2:
+        miss = [paths["left" if dets["left"][i] is None else "right"][k] for i, k in enumerate(ids)
+                if dets["left"][i] is None or dets["right"][i] is None]
+        if len(ids) - len(miss) < min_views:
+            raise _stage_error(f"stereo: the board was found in both images of {len(ids) - len(miss)} of the "
+                               f"{len(ids)} pairs, need >= {min_views} (--min-views); missing in "
+                               f"{_missing([m.name for m in miss])}: take more pairs with the whole board seen by "
+                               "both cameras", miss[0])
 
 
 def _publish(tmp: Path, out_json: Path, report_dir: Path) -> None:
@@ -98,6 +161,7 @@ def _publish(tmp: Path, out_json: Path, report_dir: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
     os.replace(tmp / "report", report_dir)
     os.replace(tmp / "calib.json", out_json)
+    (out_json.parent / "error.json").unlink(missing_ok=True)   # an earlier failure no longer holds
 
 
 def run(image_dir: Path, out_json: Path, board, config, strict: bool = False, move_mm: float | None = None) -> dict:
@@ -109,21 +173,29 @@ def run(image_dir: Path, out_json: Path, board, config, strict: bool = False, mo
     ids, left_paths, right_paths = find_pairs(image_dir)
     stereo = bool(right_paths)
     if move_mm is not None and stereo:
-        raise ValueError("--move-mm is for one camera moved between two shots; this folder holds right_* images too")
-    size, grays, dets, skipped = None, {}, {"left": [], "right": []}, {}
+        raise io.CaptureError(f"{image_dir}: --move-mm is for one camera moved between two shots; this folder "
+                              "holds right_* images too (a two-camera rig: drop --move-mm)", file=image_dir)
     sides = ("left", "right") if stereo else ("left",)
-    for key in ids:
+    paths = {"left": left_paths, "right": right_paths}
+    size = check_image_sizes([paths[side][key] for key in ids for side in sides])
+    grays, dets, skipped = {}, {"left": [], "right": []}, {}
+    board_name = f"{board.inner_corners[0]}x{board.inner_corners[1]} {board.kind}"
+    for key in ids:                   # every image read and checked before any board search
         for side in sides:
-            path = (left_paths if side == "left" else right_paths)[key]
+            path = paths[side][key]
             g = _read_gray(path, size)
             size = size or (g.shape[1], g.shape[0])
+            grays[path.name] = g
+    for key in ids:
+        for side in sides:
+            path = paths[side][key]
+            g = grays[path.name]
             d = cal.detect_board(g, board, config, path.name)
             if d is None:
-                skipped[path.name] = f"no {board.inner_corners[0]}x{board.inner_corners[1]} {board.kind} found"
+                skipped[path.name] = f"no {board_name} found"
                 if strict:
-                    raise StageError("calibration", f"{path}: {skipped[path.name]} (--strict); remove the image, "
-                                     "fix the view or check --board (inner corners: squares - 1 per side)")
-            grays[path.name] = g
+                    raise _stage_error(f"{path}: {skipped[path.name]} (--strict); remove the image, fix the view "
+                                       "or check --board (inner corners: squares - 1 per side)", path)
             dets[side].append(d)
     n_found = sum(d is not None for side in sides for d in dets[side])
     if n_found <= len(grays) // 2:
@@ -137,10 +209,11 @@ def run(image_dir: Path, out_json: Path, board, config, strict: bool = False, mo
                       "squares - 1 per side) and --marker-mm")
         else:
             advice = "check --board (it counts inner corners: squares - 1 per side) and that the whole board is in view"
-        raise StageError("calibration", f"a {board.inner_corners[0]}x{board.inner_corners[1]} {board.kind} was found in "
-                         f"{n_found} of the {len(grays)} images in {image_dir}; {advice}")
+        raise _stage_error(f"a {board_name} was found in {n_found} of the {len(grays)} images in {image_dir}; {advice}",
+                           image_dir)
     for name, why in skipped.items():
         log.warning("%s: %s; image skipped", Path(image_dir) / name, why)
+    _check_enough_views(ids, paths, dets, sides, board_name, config.min_views)
     t_detect = time.perf_counter() - t0
 
     if stereo:
@@ -229,19 +302,34 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     out = args.out or REPO / "reports" / f"calibrate_{args.image_dir.resolve().name}" / "calib.json"
-    try:
-        from workbench.acquire import calibration as cal
+    if out.is_dir():
+        out = out / "calib.json"
+    from workbench.acquire import calibration as cal
 
+    # bad options are argparse errors (exit 2, usage line); only the files get error.json
+    try:
         kw = {}
         if args.charuco:
             kw = dict(kind="charuco", dictionary=args.charuco, marker_mm=args.marker_mm)
         board = cal.BoardSpec.parse(args.board, args.square_mm, **kw)
+        if board.kind == "charuco":
+            board.opencv_charuco()
         config = cal.CalibrationConfig(distortion_model=args.model, stereo_mode=args.stereo_mode,
                                        detector=args.detector, min_views=args.min_views)
+    except ValueError as exc:
+        p.error(str(exc))
+    except ImportError as exc:
+        p.error(f"--charuco: {exc}")
+    if args.move_mm is not None and not (math.isfinite(args.move_mm) and args.move_mm > 0):
+        p.error(f"--move-mm must be a positive distance in mm; got {args.move_mm}")
+    out = out.resolve()
+    try:
         calib = run(args.image_dir, out, board, config, args.strict, args.move_mm)
-    except (StageError, ValueError, ImportError) as exc:
-        print(f"calibrate: failed, nothing written to {out}: {exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:  # noqa: BLE001 - every failure ends as error.json and one line
+        from workbench.cli._errors import fail
+
+        # nothing of this run is published; an earlier calib.json stays (it may be a capture's own)
+        return fail("calibrate", exc, out.parent)
     rms = calib["reprojection_rms_px"]
     extra = f", baseline {calib['baseline_mm']:.2f} mm" if "baseline_mm" in calib else ""
     print(f"calibrate: wrote {out} (rig {calib['rig']}, RMS {rms}{extra}); report {out.with_name(out.stem + '_report')}"
