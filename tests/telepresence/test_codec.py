@@ -419,18 +419,20 @@ def test_offline_viewer_plays_in_chromium(offline_run, tmp_path):
 
 
 def test_pipeline_bad_input_names_the_file(repo_root, tmp_path, template, sim, face, texture):
+    # invalid input: exit 2, one line naming the file (the whole corpus: tests/cli/test_bad_input_tools.py)
     r = _pipeline(repo_root, tmp_path / "nowhere", "--out", tmp_path / "o")
-    assert r.returncode == 1 and "nowhere: reconstruct folder not found" in r.stderr
+    assert r.returncode == 2 and "nowhere: reconstruct folder not found" in r.stderr
     rdir = _write_recon(tmp_path / "recon", template, sim, face[1], texture)
     (rdir / "face_texture.png").unlink()
     r = _pipeline(repo_root, rdir, "--out", tmp_path / "o")
-    assert r.returncode == 1 and "face_texture.png: texture is missing" in r.stderr
+    assert r.returncode == 2 and "face_texture.png: texture is missing" in r.stderr
     (rdir / "face.ply").unlink()
     r = _pipeline(repo_root, rdir, "--out", tmp_path / "o")
-    assert r.returncode == 1 and "face.ply: face mesh is missing" in r.stderr
+    assert r.returncode == 2 and "face.ply: face mesh is missing" in r.stderr
     (rdir / "params.json").write_text("{}")
     r = _pipeline(repo_root, rdir, "--out", tmp_path / "o")
-    assert r.returncode == 1 and "params.json: needs 'template'" in r.stderr
+    assert r.returncode == 2 and "params.json: 'template' must be" in r.stderr and "Traceback" not in r.stderr
+    assert json.loads((tmp_path / "o" / "error.json").read_text())["field"] == "template"
 
 
 NODE = shutil.which("node")

@@ -17,6 +17,12 @@ writes into DIR: ``avatar.wbav`` (the package), ``stream.wbes`` (the emotion str
 ``video.webm`` (the same animation rendered offscreen, VP9), ``telepresence.json``,
 ``viewer.html`` (plays avatar + stream in a browser, no server) and ``report.html``.
 
+Every input is read through :mod:`workbench.io` (params.json with its size, depth and field
+checks, the mesh, the texture with the pixel limit). The files appear only when everything
+succeeded (built in a temporary folder beside DIR); on failure DIR gets error.json (``stage``,
+``error``, ``file``, ``field``) and the exit status is 2 for an invalid reconstruct folder or bad
+options, 1 otherwise (README: Exit codes).
+
 ``--serve`` serves the live receiver on 127.0.0.1: the page at ``http://127.0.0.1:P/`` and the
 WebSocket at ``/ws`` (avatar once, then one packet per frame, looped; late joiners start at the
 next keyframe; the page reconnects when the connection drops). Ctrl-C stops it and prints the
@@ -48,6 +54,9 @@ QUALITY_SWEEP = (("webp", 30), ("webp", 50), ("webp", 70), ("webp", 90),
 SWEEP_SIZES_PX = (256, 512)
 VIDEO_SIZE_PX = (320, 352)            # width, height: a CIF-sized head-and-shoulders crop
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+MIN_TEXTURE_SIDE_PX = 16              # AvatarConfig.texture_size_px's lower bound
+RESULT_FILES = (AVATAR_FILE, STREAM_FILE, VIDEO_FILE, "video_mp4v.mp4", "telepresence.json", "viewer.html",
+                "report.html", "avatar_quality.png", "frame_compare.png")
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,7 +74,8 @@ class Reconstruction:
 
 
 def load_reconstruction(rdir: Path) -> Reconstruction:
-    """Read a reconstruct folder; ValueError naming the missing or malformed file."""
+    """Read a reconstruct folder through :mod:`workbench.io`; CaptureError naming the missing or
+    malformed file and field (params.json, face.ply / face.obj, face_texture.png)."""
     from workbench import io
     from workbench.affect import library as affect
     from workbench.fit.alignment import Similarity
@@ -73,31 +83,33 @@ def load_reconstruction(rdir: Path) -> Reconstruction:
 
     rdir = Path(rdir)
     if not rdir.is_dir():
-        raise ValueError(f"{rdir}: reconstruct folder not found (run pipelines/reconstruct.py CAPTURE --out {rdir})")
-    ppath = rdir / "params.json"
-    if not ppath.is_file():
-        raise ValueError(f"{ppath}: params.json is missing (is {rdir} a reconstruct output folder?)")
-    try:
-        params = json.loads(ppath.read_text())
-        cft = params["camera_from_template"]
-        sim = Similarity(np.array(cft["R"], float), np.array(cft["t"], float), float(cft["scale"]))
-        template = load_template(params["template"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{ppath}: needs 'template' and 'camera_from_template' {{R, t, scale}} ({exc})") from exc
+        what = "is a file, not a reconstruct folder" if rdir.exists() else "reconstruct folder not found"
+        raise io.CaptureError(f"{rdir}: {what} (run pipelines/reconstruct.py CAPTURE --out {rdir})", file=rdir)
+    params = io.read_reconstruct_params(rdir / "params.json")
+    sim = Similarity(params.R, params.t, params.scale)
+    template = load_template(params.template)
     ply, obj = rdir / "face.ply", rdir / "face.obj"
-    if ply.is_file():
+    if ply.exists() or ply.is_symlink():
         verts, faces = io.read_ply_mesh(ply)
         mesh_path = ply
-    elif obj.is_file():
+    elif obj.exists() or obj.is_symlink():
         verts, faces, _ = io.read_obj_mesh(obj)
         mesh_path = obj
     else:
-        raise ValueError(f"{ply}: face mesh is missing (neither face.ply nor face.obj in {rdir})")
-    affect.check_template_connectivity(verts, faces, template, name=str(mesh_path))
+        raise io.CaptureError(f"{ply}: face mesh is missing (neither face.ply nor face.obj in {rdir})", file=ply)
+    try:
+        affect.check_template_connectivity(verts, faces, template, name=str(mesh_path))
+    except ValueError as exc:
+        raise io.CaptureError(f"{exc} (params.json 'template' is {params.template!r})", file=mesh_path) from exc
     tpath = rdir / "face_texture.png"
-    if not tpath.is_file():
-        raise ValueError(f"{tpath}: texture is missing (run pipelines/reconstruct.py without --no-texture)")
+    if not tpath.exists() and not tpath.is_symlink():
+        raise io.CaptureError(f"{tpath}: texture is missing (run pipelines/reconstruct.py without --no-texture)",
+                              file=tpath)
     texture = io.read_image_rgb(tpath)
+    h, w = texture.shape[:2]
+    if min(w, h) < MIN_TEXTURE_SIDE_PX:
+        raise io.CaptureError(f"{tpath}: texture is {w}x{h} px; need at least {MIN_TEXTURE_SIDE_PX} px a side",
+                              file=tpath)
     return Reconstruction(rdir.resolve().name, template, sim, verts, texture)
 
 
@@ -235,6 +247,26 @@ def _build(rec: Reconstruction, avatar_cfg, stream_cfg):
 
 def run(rdir: Path, out: Path, avatar_cfg=None, stream_cfg=None, renderer: str = "auto", video_crf=(40, 30, 50),
         latency_s: float = 0.0, video_size_px=VIDEO_SIZE_PX) -> dict:
+    """Measure the three levels for reconstruct folder ``rdir`` and write the files into ``out``:
+    built in a temporary folder beside it, moved in only when everything succeeded (an earlier
+    run's results are removed then)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp."))
+    try:
+        result = _run(rdir, tmp, avatar_cfg, stream_cfg, renderer, video_crf, latency_s, video_size_px)
+        out.mkdir(exist_ok=True)
+        for f in (*RESULT_FILES, "error.json", *(g.name for g in out.glob("video_vp9_crf*.webm"))):
+            (out / f).unlink(missing_ok=True)
+        for f in sorted(tmp.iterdir()):
+            shutil.move(str(f), out / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return result
+
+
+def _run(rdir: Path, out: Path, avatar_cfg, stream_cfg, renderer: str, video_crf, latency_s: float,
+         video_size_px) -> dict:
     from workbench import io
     from workbench.telepresence import codec as tp
     from workbench.report.html import Report
@@ -506,28 +538,36 @@ def main(argv=None) -> int:
                          "(default: off)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    from workbench.types import StageError
-
+    # bad options are argparse errors (exit 2, usage line); bad files end as error.json
     try:
         avatar_cfg = tp.AvatarConfig(args.vertex_step, args.texture_format, args.texture_quality, args.texture_size)
         stream_cfg = tp.StreamConfig(fps=args.fps, keyframe_interval=args.keyframe_interval, pose=not args.no_pose)
+    except ValueError as exc:
+        ap.error(str(exc))
+    try:
         crfs = tuple(int(x) for x in args.video_crf.split(",") if x.strip())
-        if not crfs or any(not 0 <= c <= 63 for c in crfs):
-            raise ValueError(f"--video-crf must list integers in [0, 63]; got {args.video_crf!r}")
-        try:
-            vw, vh = (int(x) for x in args.video_size.lower().split("x"))
-        except ValueError:
-            raise ValueError(f"--video-size must be WxH in pixels; got {args.video_size!r}") from None
-        if not (32 <= vw <= 1920 and 32 <= vh <= 1920):
-            raise ValueError(f"--video-size must be between 32x32 and 1920x1920; got {args.video_size!r}")
+    except ValueError:
+        crfs = ()
+    if not crfs or any(not 0 <= c <= 63 for c in crfs):
+        ap.error(f"--video-crf must list integers in [0, 63]; got {args.video_crf!r}")
+    try:
+        vw, vh = (int(x) for x in args.video_size.lower().split("x"))
+    except ValueError:
+        ap.error(f"--video-size must be WxH in pixels; got {args.video_size!r}")
+    if not (32 <= vw <= 1920 and 32 <= vh <= 1920):
+        ap.error(f"--video-size must be between 32x32 and 1920x1920; got {args.video_size!r}")
+    if not (math.isfinite(args.browser_latency) and args.browser_latency >= 0):
+        ap.error(f"--browser-latency must be a number of seconds >= 0; got {args.browser_latency}")
+    try:
         if args.serve:
             serve(args.reconstruct_dir, args.port, args.seconds, avatar_cfg, stream_cfg)
             return 0
         res = run(args.reconstruct_dir, args.out, avatar_cfg, stream_cfg, args.renderer, crfs, args.browser_latency,
                   (vw, vh))
-    except (ValueError, StageError, OSError) as exc:
-        log.error("%s", exc)
-        return 1
+    except Exception as exc:  # noqa: BLE001 - every failure ends as error.json (with --out) and one line
+        from workbench.cli._errors import fail
+
+        return fail("telepresence", exc, args.out, RESULT_FILES)
     print(f"avatar {res['avatar_bytes']} B, stream {res['stream_bytes']} B ({res['stream_kbit_s']:.2f} kbit/s), "
           f"video {res['video_bytes']} B ({res['video_kbit_s']:.0f} kbit/s, {res['video_over_stream']:.0f}x), "
           f"decoded animation within {res['animated_max_error_mm']:.3f} mm; wrote {args.out}/report.html")
