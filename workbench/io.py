@@ -260,7 +260,8 @@ def image_header_size(path: Path) -> tuple[int, int] | None:
 def _check_pixels(path: Path, w: int, h: int, max_pixels: int) -> None:
     if w * h > max_pixels:
         raise CaptureError(f"{path}: image is {w}x{h} px = {w * h / 1e6:.1f} MP; at most "
-                           f"{max_pixels / 1e6:.0f} MP is accepted (downscale the pair and its calibration)", file=path)
+                           f"{max_pixels / 1e6:.0f} MP is accepted (downscale it; a capture's pair together with its "
+                           "calibration)", file=path)
 
 
 def check_face_image_size(path: Path, img: np.ndarray) -> None:
@@ -291,7 +292,7 @@ def _decode_image(path: Path, max_pixels: int) -> np.ndarray:
     except cv2.error as exc:
         raise CaptureError(f"{path}: not a readable image ({exc})", file=path) from exc
     if img is None or img.ndim not in (2, 3) or img.size == 0:
-        raise CaptureError(f"{path}: not a readable image (expected an 8-bit RGB PNG)", file=path)
+        raise CaptureError(f"{path}: not a readable image (expected an 8-bit PNG or JPEG)", file=path)
     _check_pixels(path, img.shape[1], img.shape[0], max_pixels)
     if img.dtype != np.uint8:
         raise CaptureError(f"{path}: expected 8-bit pixels; got {img.dtype}", file=path)
