@@ -140,6 +140,43 @@ def _wall(seed):   # a blue-grey wall with sensor noise: colour, no skin
                               ).astype(np.uint8)
 
 
+def _small_in_large_frame(factor=0.25, size=(6000, 4500), disparity_px=120, textured=True):
+    """The sample shrunk by ``factor`` and pasted into a ``size`` frame (27 MP by default), its
+    calibration and clicks moved with it: a face of about 58 px in a large photo. ``textured``: the
+    background is a smooth pattern that shifts by ``disparity_px`` between the views, as a far
+    scene does; otherwise it is flat (the same in both views)."""
+    def mutate(cap: Path):
+        W, H = size
+        ox, oy = int(W * 0.48), int(H * 0.47)
+        m = lambda a: (a + 0.5) * factor - 0.5    # noqa: E731 - INTER_AREA pixel-centre mapping
+        x, y = np.arange(W), np.arange(H)
+        for shift, n in ((0, "left.png"), (disparity_px, "right.png")):
+            im = cv2.imread(str(SAMPLE / n))
+            sm = cv2.resize(im, (round(im.shape[1] * factor), round(im.shape[0] * factor)), interpolation=cv2.INTER_AREA)
+            wave = np.zeros((H, W), np.int16)
+            if textured:
+                wave += (25 * np.sin(2 * np.pi * (x - shift) / 700)).astype(np.int16)[None]
+                wave += (15 * np.sin(2 * np.pi * y / 500)).astype(np.int16)[:, None]
+            canvas = np.empty((H, W, 3), np.uint8)
+            for c, base in enumerate((150, 140, 120)):      # BGR: a warm grey wall
+                canvas[:, :, c] = (wave + base).astype(np.uint8)
+            canvas[oy:oy + sm.shape[0], ox:ox + sm.shape[1]] = sm
+            cv2.imwrite(str(cap / n), canvas, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        d = json.loads((cap / "calib.json").read_text())
+        d["image_size"] = [W, H]
+        for k in ("K_left", "K_right"):
+            d[k][0][0] *= factor
+            d[k][1][1] *= factor
+            d[k][0][2], d[k][1][2] = m(d[k][0][2]) + ox, m(d[k][1][2]) + oy
+        (cap / "calib.json").write_text(json.dumps(d))
+        lm = json.loads((cap / "landmarks.json").read_text())
+        for v in lm["points"].values():
+            for side in ("left", "right"):
+                v[side] = [m(v[side][0]) + ox, m(v[side][1]) + oy]
+        (cap / "landmarks.json").write_text(json.dumps(lm))
+    return mutate
+
+
 HTML = "<script>alert('x')</script><b>&amp;"
 
 # (name, class, mutate, exit code, words in the message)
@@ -233,6 +270,8 @@ CASES = [
      1, ["left.png", "no skin"]),
     ("noise_images", "content", lambda cap: (_png("left.png", _noise(1))(cap), _png("right.png", _noise(2))(cap)), 1,
      ["left.png", "no skin"]),
+    ("face_too_small_27mp", "content", _small_in_large_frame(), 1,
+     ["face is too small in the frame", "a face about 58 px wide", "need >= 0.5 px/mm (about 70 px)"]),
     # --- hostile
     ("html_in_rig", "hostile", _calib(_set(["rig"], HTML)), 2, ["calib.json", "rig"]),
     ("html_in_K", "hostile", _calib(_set(["K_left", 1, 1], HTML)), 2, ["calib.json", "K_left", "numbers"]),
@@ -256,3 +295,234 @@ def make_case(root: Path, name: str) -> Path:
     shutil.copytree(SAMPLE, cap)
     mutate(cap)
     return cap
+
+
+# ============================================================================= calibrate
+# Cases mutate a folder of 5 small synthetic board pairs (left_00..04.png / right_00..04.png,
+# 320x240 grey, a 9x6 chessboard): (name, class, mutate, extra arguments, exit code, words).
+
+BOARD_IDS = [f"{i:02d}" for i in range(5)]
+
+
+def make_board_folder(root: Path) -> Path:
+    """The valid board folder every calibrate case starts from (rendered, not committed)."""
+    from workbench.acquire import calibration as cal
+    from workbench.synth import board_synth as bs
+
+    rig = bs.toed_in_rig()
+
+    def half(c):
+        K = c.K.copy()
+        K[:2] /= 2
+        K[:2, 2] = (c.K[:2, 2] + 0.5) / 2 - 0.5
+        return bs.SyntheticCamera(K, c.dist, (320, 240))
+
+    rig = bs.SyntheticRig(half(rig.left), half(rig.right), rig.R_right_from_left, rig.t_right_from_left_mm)
+    views = bs.render_rig_views(rig, cal.BoardSpec((9, 6), 25.0), len(BOARD_IDS), supersample=1, seed=0)
+    root.mkdir(parents=True)
+    for i, l, r in zip(BOARD_IDS, views.left, views.right):
+        cv2.imwrite(str(root / f"left_{i}.png"), l)
+        cv2.imwrite(str(root / f"right_{i}.png"), r)
+    return root
+
+
+def _blank(*names):
+    def mutate(d: Path):
+        for n in names:
+            cv2.imwrite(str(d / n), np.full((240, 320), 128, np.uint8))
+    return mutate
+
+
+def _each_image(fn):
+    def mutate(d: Path):
+        for p in sorted(d.glob("*.png")):
+            cv2.imwrite(str(p), fn(cv2.imread(str(p), cv2.IMREAD_UNCHANGED)))
+    return mutate
+
+
+def _only(side):
+    def mutate(d: Path):
+        for p in d.glob(f"{'right' if side == 'left' else 'left'}_*.png"):
+            p.unlink()
+    return mutate
+
+
+def _rename(a, b):
+    return lambda d: os.replace(d / a, d / b)
+
+
+def _then(*fns):
+    def mutate(d: Path):
+        for f in fns:
+            f(d)
+    return mutate
+
+
+def _link(name, target):
+    def mutate(d: Path):
+        (d / name).unlink()
+        os.symlink(target, d / name)
+    return mutate
+
+
+CALIB_CASES = [
+    # --- input files
+    ("calib_folder_missing", "input files", lambda d: shutil.rmtree(d), [], 2, ["does not exist"]),
+    ("calib_folder_is_file", "input files", lambda d: (shutil.rmtree(d), d.write_text("not a folder")), [], 2,
+     ["is a file, not an image folder"]),
+    ("calib_folder_empty", "input files", lambda d: [p.unlink() for p in d.iterdir()], [], 2,
+     ["no left_*.png images"]),
+    ("calib_only_right", "input files", _only("right"), [], 2, ["only right_* images (5)"]),
+    ("calib_unpaired_right", "input files", _remove("left_02.png"), [], 2,
+     ["right_02.png", "has no partner left_02.png", "4 left_* and 5 right_* images"]),
+    ("calib_left_is_directory", "input files", _dir("left_01.png"), [], 2, ["left_01.png", "is a directory"]),
+    ("calib_right_symlink_loop", "input files", _symlink_loop("right_03.png"), [], 2, ["right_03.png", "symlink loop"]),
+    ("calib_dangling_link", "input files", _link("left_04.png", "/nonexistent/board.png"), [], 2,
+     ["left_04.png", "dangling symlink"]),
+    ("calib_duplicate_id", "input files", lambda d: shutil.copy(d / "left_01.png", d / "left_01.jpg"), [], 2,
+     ["left_01", "a second left image with id '01'"]),
+    ("calib_move_mm_on_a_rig", "input files", lambda d: None, ["--move-mm", "60"], 2,
+     ["--move-mm is for one camera", "right_* images too"]),
+    # --- images
+    ("calib_empty_image", "images", _write("left_02.png", b""), [], 2, ["left_02.png", "not a readable image"]),
+    ("calib_text_as_png", "images", _write("right_00.png", "hello, not a picture"), [], 2,
+     ["right_00.png", "not a readable image"]),
+    ("calib_truncated_png", "images", lambda d: (d / "right_01.png").write_bytes((d / "right_01.png").read_bytes()[:300]),
+     [], 2, ["right_01.png", "not a readable image"]),
+    ("calib_size_mismatch", "images", _png("right_02.png", lambda im: cv2.resize(im, (160, 120))), [], 2,
+     ["right_02.png", "160x120", "9 of the other board images are 320x240", "same camera mode"]),
+    ("calib_16bit", "images", _png("left_03.png", lambda im: im.astype(np.uint16) * 257), [], 2,
+     ["left_03.png", "8-bit"]),
+    ("calib_48mp_header", "images", _patch_png_size("left_00.png", 8000, 6000), [], 2,
+     ["left_00.png", "8000x6000", "40 MP"]),
+    ("calib_jpeg_27000x9000", "images",
+     _then(_jpeg_named_png("right_04.png", 27000, 9000), _rename("right_04.png", "right_04.jpg")),
+     [], 2, ["right_04.jpg", "27000x9000", "40 MP"]),
+    ("calib_all_tiny", "images", _each_image(lambda im: cv2.resize(im, (24, 18))), [], 2,
+     ["24x18 px", "at least 32 px"]),
+    # --- content: valid images the method cannot use (exit 1, the images named)
+    ("calib_wrong_board", "content", lambda d: None, ["--board", "8x6"], 1,
+     ["8x6 chessboard was found in 0 of the 10 images", "pass --board 9x6"]),
+    ("calib_strict_blank", "content", _blank("left_02.png"), ["--strict"], 1,
+     ["left_02.png", "no 9x6 chessboard found (--strict)"]),
+    ("calib_too_few_right", "content", _blank("right_01.png", "right_03.png"), [], 1,
+     ["right: a 9x6 chessboard was found in 3 of the 5 right_* images, need >= 4",
+      "not found in right_01.png, right_03.png"]),
+    ("calib_too_few_pairs", "content", _blank("left_01.png", "right_03.png"), [], 1,
+     ["stereo: the board was found in both images of 3 of the 5 pairs, need >= 4", "missing in left_01.png, right_03.png"]),
+    ("calib_mono_too_few", "content", _then(_only("left"), _remove("left_04.png"), _remove("left_03.png")), [], 1,
+     ["camera: a 9x6 chessboard was found in 3 of the 3 left_* images, need >= 4"]),
+    ("calib_noise_images", "content", _each_image(_noise(3)), [], 1,
+     ["found in 0 of the 10 images", "check --board"]),
+    # --- hostile
+    ("calib_html_as_png", "hostile", _write("left_01.png", "<html><body>" + HTML + "</body></html>"), [], 2,
+     ["left_01.png", "not a readable image"]),
+    ("calib_html_in_name", "hostile", lambda d: shutil.copy(d / "left_00.png", d / "left_<b>x&amp;'.png"), [], 2,
+     ["left_<b>x&amp;'.png", "has no partner right_<b>x&amp;'.png"]),
+    ("calib_dev_zero", "hostile", _link("right_02.png", "/dev/zero"), [], 2, ["right_02.png", "not a regular file"]),
+    ("calib_fifo", "hostile", lambda d: ((d / "left_03.png").unlink(), os.mkfifo(d / "left_03.png")), [], 2,
+     ["left_03.png", "not a regular file"]),
+]
+
+
+def make_calib_case(root: Path, base: Path, name: str) -> Path:
+    """Write calibrate case ``name`` as ROOT/NAME (a copy of the board folder ``base``, mutated)."""
+    mutate = next(c[2] for c in CALIB_CASES if c[0] == name)
+    d = root / name
+    shutil.copytree(base, d)
+    mutate(d)
+    return d
+
+
+# ============================================================================= telepresence
+# Cases mutate a reconstruct output folder (params.json, face.ply, face_texture.png):
+# (name, class, mutate, exit code, words).
+
+def make_recon_folder(root: Path, template) -> Path:
+    """A minimal valid reconstruct folder: the template itself as the fitted face, 600 mm away."""
+    from workbench import io
+
+    root.mkdir(parents=True)
+    io.write_json(root / "params.json", {"template": template.variant, "camera_from_template": {
+        "R": np.diag([1.0, -1.0, -1.0]).tolist(), "t": [0.0, 0.0, 600.0], "scale": 1.0}})
+    io.write_ply_mesh(root / "face.ply", template.vertices_mm * [1, -1, -1] + [0, 0, 600], template.faces)
+    io.write_image_rgb(root / "face_texture.png", np.full((64, 64, 3), (200, 150, 120), np.uint8))
+    return root
+
+
+def _cft(key, value):
+    return _edit("params.json", lambda d: d["camera_from_template"].__setitem__(key, value))
+
+
+TELE_CASES = [
+    # --- input files
+    ("tele_folder_missing", "input files", lambda r: shutil.rmtree(r), 2, ["reconstruct folder not found"]),
+    ("tele_folder_is_file", "input files", lambda r: (shutil.rmtree(r), r.write_text("x")), 2,
+     ["is a file, not a reconstruct folder"]),
+    ("tele_params_missing", "input files", _remove("params.json"), 2, ["params.json", "missing"]),
+    ("tele_params_empty", "input files", _write("params.json", b""), 2, ["params.json", "not readable as JSON"]),
+    ("tele_params_truncated", "input files", _write("params.json", '{"template": "fu'), 2, ["params.json", "JSON"]),
+    ("tele_params_not_utf8", "input files", _write("params.json", b'{"template": "\xff"}'), 2, ["params.json", "UTF-8"]),
+    ("tele_params_is_directory", "input files", _dir("params.json"), 2, ["params.json", "is a directory"]),
+    ("tele_face_missing", "input files", _remove("face.ply"), 2, ["face.ply", "face mesh is missing"]),
+    ("tele_face_symlink_loop", "input files", _symlink_loop("face.ply"), 2, ["face.ply", "symlink loop"]),
+    ("tele_texture_missing", "input files", _remove("face_texture.png"), 2,
+     ["face_texture.png", "texture is missing", "without --no-texture"]),
+    ("tele_texture_is_directory", "input files", _dir("face_texture.png"), 2, ["face_texture.png", "is a directory"]),
+    # --- params.json fields (wrong types and values)
+    ("tele_params_array", "params", _write("params.json", "[1, 2]"), 2, ["params.json", "object", "array"]),
+    ("tele_template_missing", "params", _edit("params.json", lambda d: d.pop("template") and None), 2,
+     ["params.json", "'template'", "nothing (missing)"]),
+    ("tele_template_number", "params", _edit("params.json", _set(["template"], 3)), 2, ["params.json", "'template'", "3"]),
+    ("tele_cft_missing", "params", _edit("params.json", lambda d: d.pop("camera_from_template") and None), 2,
+     ["params.json", "camera_from_template", "missing"]),
+    ("tele_cft_array", "params", _edit("params.json", _set(["camera_from_template"], [1, 2, 3])), 2,
+     ["params.json", "camera_from_template", "array"]),
+    ("tele_R_strings", "params", _cft("R", [["1", 0, 0], [0, 1, 0], [0, 0, 1]]), 2,
+     ["params.json", "camera_from_template.R", "numbers"]),
+    ("tele_R_not_rotation", "params", _cft("R", [[2, 0, 0], [0, 1, 0], [0, 0, 1]]), 2,
+     ["params.json", "camera_from_template.R", "not a rotation"]),
+    ("tele_R_wrong_shape", "params", _cft("R", [[1, 0], [0, 1]]), 2, ["params.json", "camera_from_template.R", "shape"]),
+    ("tele_t_null", "params", _cft("t", None), 2, ["params.json", "camera_from_template.t", "null"]),
+    ("tele_t_nan", "params", lambda r: (r / "params.json").write_text(
+        (r / "params.json").read_text().replace("600.0", "NaN")), 2, ["params.json", "camera_from_template.t", "NaN"]),
+    ("tele_scale_string", "params", _cft("scale", "1"), 2, ["params.json", "camera_from_template.scale", "'1'"]),
+    ("tele_scale_negative", "params", _cft("scale", -1.0), 2, ["params.json", "camera_from_template.scale", "positive"]),
+    # --- meshes and images
+    ("tele_face_junk", "meshes", _write("face.ply", "hello\n"), 2, ["face.ply", "not a triangle mesh"]),
+    ("tele_face_wrong_template", "meshes", _write("face.ply", "ply\nformat ascii 1.0\nelement vertex 3\n"
+                                                  "property float x\nproperty float y\nproperty float z\n"
+                                                  "element face 1\nproperty list uchar int vertex_indices\n"
+                                                  "end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"), 2,
+     ["face.ply", "expected 468 vertices of the 'full' template", "'template' is 'full'"]),
+    ("tele_face_obj_nan", "meshes", _then(_remove("face.ply"), lambda r: (r / "face.obj").write_text("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n")),
+     2, ["face.obj", "NaN"]),
+    ("tele_texture_empty", "images", _write("face_texture.png", b""), 2, ["face_texture.png", "not a readable image"]),
+    ("tele_texture_text", "images", _write("face_texture.png", "not a png"), 2, ["face_texture.png", "not a readable image"]),
+    ("tele_texture_16bit", "images", _png("face_texture.png", lambda im: im.astype(np.uint16) * 257), 2,
+     ["face_texture.png", "8-bit"]),
+    ("tele_texture_8px", "images", _png("face_texture.png", lambda im: im[:8, :8]), 2,
+     ["face_texture.png", "8x8 px", "at least 16 px"]),
+    ("tele_texture_48mp_header", "images", _patch_png_size("face_texture.png", 8000, 6000), 2,
+     ["face_texture.png", "8000x6000", "40 MP"]),
+    # --- hostile
+    ("tele_params_100000_deep", "hostile", _write("params.json", _deep(100_000)), 2, ["params.json", "nests", "levels"]),
+    ("tele_params_2mb", "hostile", _write("params.json", b'{"pad": "' + b"x" * (2 << 20) + b'"}'), 2,
+     ["params.json", "bytes", "at most"]),
+    ("tele_template_html", "hostile", _edit("params.json", _set(["template"], HTML)), 2, ["params.json", "'template'"]),
+    ("tele_template_path", "hostile", _edit("params.json", _set(["template"], "../../etc/passwd")), 2,
+     ["params.json", "'template'", "passwd"]),
+    ("tele_params_fifo", "hostile", lambda r: ((r / "params.json").unlink(), os.mkfifo(r / "params.json")), 2,
+     ["params.json", "not a regular file"]),
+    ("tele_texture_html", "hostile", _write("face_texture.png", "<html>" + HTML + "</html>"), 2,
+     ["face_texture.png", "not a readable image"]),
+]
+
+
+def make_tele_case(root: Path, base: Path, name: str) -> Path:
+    """Write telepresence case ``name`` as ROOT/NAME (a copy of reconstruct folder ``base``, mutated)."""
+    mutate = next(c[2] for c in TELE_CASES if c[0] == name)
+    r = root / name
+    shutil.copytree(base, r)
+    mutate(r)
+    return r

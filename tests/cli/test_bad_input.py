@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from bad_captures import CASES, make_case
+from bad_captures import CASES, SAMPLE, _small_in_large_frame, make_case
 
 IDS = [c[0] for c in CASES]
 BY_NAME = {c[0]: c for c in CASES}
@@ -92,6 +92,23 @@ def test_unexpected_errors_end_as_one_line(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert rc == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert json.loads((tmp_path / "o" / "error.json").read_text())["stage"] == "internal"
+
+
+@pytest.mark.xfail(strict=True, reason="workbench/stereo/working.py compares the views at 160x120, where a 58 px face "
+                   "in a 6000x4500 frame is 1.5 px: a flat background reads as 'the same image' before the "
+                   "face-size check runs (with a background that moves between the views, face_too_small_27mp, "
+                   "the face-size message comes)")
+def test_small_face_on_a_flat_background_is_called_too_small(tmp_path, capsys):
+    import shutil
+
+    from workbench.cli import reconstruct
+
+    cap = tmp_path / "cap"
+    shutil.copytree(SAMPLE, cap)
+    _small_in_large_frame(textured=False)(cap)
+    rc = reconstruct.main([str(cap), "--out", str(tmp_path / "out"), "--no-texture", "--no-report", "--landmarks", "file"])
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert rc == 1 and "face is too small in the frame" in line and "58 px wide" in line, line
 
 
 def test_corpus_covers_every_class():
