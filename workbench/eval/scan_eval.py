@@ -1,10 +1,13 @@
 """Scan-to-mesh error as the NoW benchmark defines it (evaluation only; never used to fit).
 
 Distances from each ground-truth scan vertex within ``radius_mm`` of the true nose tip to the
-predicted surface, in mm: (a) as-is in the camera frame, (b) after rigid alignment (ICP), and
-(c) after similarity alignment (for rigs whose scale is not metric).
+predicted surface, in mm: (a) as-is in the camera frame, (b) after rigid alignment (Open3D's
+trimmed ICP, :func:`align_scan_to_mesh`), and (c) after similarity alignment (for rigs whose
+scale is not metric).
 """
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 
@@ -16,35 +19,86 @@ from workbench.surface.closest import MeshScene, point_to_surface_mm
 NOW_RADIUS_MM = 95.0
 
 
+_TARGET_POINTS = 25_000   # midpoint-subdivide the prediction to >= this many ICP target points (at most 3 levels)
+_MAX_STAGES = 10          # re-trimmed Open3D ICP runs; 3-6 reached the 1e-5 mm stop on the dev captures
+
+
 def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray, with_scale: bool,
                        iterations: int = 40, trim: float = 0.9, init_pairs=None) -> np.ndarray:
-    """ICP of the scan points onto the predicted surface (trimmed point-to-point); returns moved scan.
+    """Trimmed ICP of the scan points onto the predicted surface with Open3D; returns the moved scan.
 
-    The scan moves, the prediction stays, as in NoW (which aligns the scan side rigidly). With
-    ``with_scale`` the similarity (Umeyama) version is used. ``trim`` keeps the best fraction of
-    pairs each round so the mesh border does not drag the fit. ``init_pairs`` = (scan landmarks
-    (k, 3), predicted landmarks (k, 3)) starts ICP from their alignment, as NoW does; with
-    ``with_scale`` the scale is then taken from the landmarks and ICP stays rigid, because a free
-    scale in ICP shrinks the scan into a prediction that covers more of the head than the scan.
+    The scan moves, the prediction stays, as in NoW (which aligns the scan side rigidly). Each
+    stage measures the scan's exact distances to the surface
+    (:func:`workbench.surface.closest.point_to_surface_mm`), keeps the best ``trim`` fraction
+    (``max_correspondence_distance`` = their ``trim`` quantile, so the mesh border does not drag
+    the fit) and runs ``open3d.pipelines.registration.registration_icp`` (at most ``iterations``
+    iterations, relative fitness / RMSE change 1e-6) against the prediction midpoint-subdivided
+    to >= 25k points: point-to-plane with its vertex normals, or point-to-point with scaling when
+    ``with_scale``. Stages stop when the trimmed mean distance changes by < 1e-5 (input unit),
+    the old loop's stop. ``init_pairs`` = (scan landmarks (k, 3), predicted landmarks (k, 3))
+    starts ICP from their alignment, as NoW does; with ``with_scale`` the scale is then taken
+    from the landmarks and ICP stays rigid, because a free scale in ICP shrinks the scan into a
+    prediction that covers more of the head than the scan.
+
+    Until issue 13 this was a numpy loop (exact closest points + Umeyama, trimmed each round,
+    40 rounds at most). On the 8 dev captures (stereo_dev, stereo_hard_dev) that loop stopped at
+    its cap on 4 of 8 from landmarks, and without landmarks one similarity median was 1.2 mm
+    from its converged value. Against that loop run to convergence (400 rounds, 1e-7) this one
+    is within 0.01 mm in median and 0.063 mm in p90, rigid and similarity; the p90 of the old
+    loop itself moves by up to 0.14 mm when ``trim`` moves by 0.01.
     """
-    scene = MeshScene(vertices, faces)
-    x = np.asarray(scan, float).copy()
+    import open3d as o3d
+
+    from workbench.geometry import to_open3d
+
+    reg = o3d.pipelines.registration
+    scan = _checks.as_array(scan, "scan", (-1, 3))
+    T = np.eye(4)
     if init_pairs is not None:
         s0, R0, t0 = umeyama(np.asarray(init_pairs[0], float), np.asarray(init_pairs[1], float), with_scale)
-        x = s0 * x @ R0.T + t0
+        T[:3, :3], T[:3, 3] = s0 * R0, t0
         with_scale = False
+    mesh = to_open3d(vertices, faces)
+    levels = 0
+    while len(mesh.vertices) < _TARGET_POINTS and levels < 3:
+        mesh, levels = mesh.subdivide_midpoint(1), levels + 1
+    mesh.compute_vertex_normals()
+    target = o3d.geometry.PointCloud(mesh.vertices)
+    target.normals = mesh.vertex_normals
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan.copy()))   # it refuses read-only arrays
+    estimation = (reg.TransformationEstimationPointToPoint(with_scaling=True) if with_scale
+                  else reg.TransformationEstimationPointToPlane())
+    criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=iterations)
+    surface = MeshScene(vertices, faces)
     prev = np.inf
-    for _ in range(iterations):
-        y = scene.closest(x).points
-        d = np.linalg.norm(x - y, axis=1)
-        keep = d <= np.quantile(d, trim)
-        s, R, t = umeyama(x[keep], y[keep], with_scale)
-        x = s * x @ R.T + t
-        err = float(np.mean(d[keep]))
+    for _ in range(_MAX_STAGES):
+        d = surface.distance(scan @ T[:3, :3].T + T[:3, 3])
+        gate = float(np.quantile(d, trim))
+        err = float(np.mean(d[d <= gate]))
         if abs(prev - err) < 1e-5:
             break
         prev = err
-    return x
+        with _open3d_threads(1):
+            T = np.asarray(reg.registration_icp(source, target, gate, T, estimation, criteria).transformation)
+    return scan @ T[:3, :3].T + T[:3, 3]
+
+
+@contextlib.contextmanager
+def _open3d_threads(n: int):
+    """Limit Open3D's TBB threads (OMP_NUM_THREADS does not) while the block runs, then restore.
+
+    registration_icp's reductions are not bit-reproducible with more than one thread: five
+    iterations on a dev capture gave a different transform in each of three runs, so the
+    benchmark's results would depend on the machine's cores.
+    """
+    import open3d as o3d
+
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(n)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(before)
 
 
 def _stats(d: np.ndarray) -> dict:
