@@ -94,10 +94,8 @@ def test_unexpected_errors_end_as_one_line(tmp_path, capsys, monkeypatch):
     assert json.loads((tmp_path / "o" / "error.json").read_text())["stage"] == "internal"
 
 
-@pytest.mark.xfail(strict=True, reason="workbench/stereo/working.py compares the views at 160x120, where a 58 px face "
-                   "in a 6000x4500 frame is 1.5 px: a flat background reads as 'the same image' before the "
-                   "face-size check runs (with a background that moves between the views, face_too_small_27mp, "
-                   "the face-size message comes)")
+# the identical-views check also compares the clicked face's surroundings: at 160x120 a 58 px
+# face in a 6000x4500 frame is 1.5 px, and a flat background alone would read as one image
 def test_small_face_on_a_flat_background_is_called_too_small(tmp_path, capsys):
     import shutil
 

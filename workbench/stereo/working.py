@@ -329,9 +329,18 @@ def make_working_pair(capture, template, config: WorkingConfig | None = None) ->
     w, h = calib.image_size_px
     small = [cv2.resize(im, (160, 120), interpolation=cv2.INTER_AREA).astype(np.int16)
              for im in (capture.left_rgb, capture.right_rgb)]
-    if np.abs(small[0] - small[1]).mean() < 0.5:
+    # compared around the clicked face too: in a large frame with a plain background the face is
+    # a pixel or two of the thumbnail, and two real views would look "the same"
+    clicks = np.vstack([capture.landmarks_left_px, capture.landmarks_right_px])
+    pad = max(2.0 * float(np.ptp(capture.landmarks_left_px[:, 1])), 8.0)
+    u0, v0 = np.maximum(np.floor(clicks.min(0) - pad), 0).astype(int)
+    u1, v1 = np.minimum(np.ceil(clicks.max(0) + pad), [w, h]).astype(int)
+    crops = [cv2.resize(im[v0:max(v1, v0 + 1), u0:max(u1, u0 + 1)], (64, 64), interpolation=cv2.INTER_AREA)
+             .astype(np.int16) for im in (capture.left_rgb, capture.right_rgb)]
+    diff = min(np.abs(small[0] - small[1]).mean(), np.abs(crops[0] - crops[1]).mean())
+    if max(np.abs(small[0] - small[1]).mean(), np.abs(crops[0] - crops[1]).mean()) < 0.5:
         raise StageError("input", "left.png and right.png are the same image (or nearly: mean difference "
-                         f"{np.abs(small[0] - small[1]).mean():.2f} grey levels at 160x120); a stereo pair needs "
+                         f"{diff:.2f} grey levels at 160x120 and around the clicked face); a stereo pair needs "
                          "two views of the face from different positions")
     if all(np.abs(im - im[..., :1]).max() <= 2 for im in small):
         raise StageError("input", "left.png and right.png are greyscale: skin segmentation needs colour images "
