@@ -5,8 +5,9 @@
         [--no-texture] [--no-report]
 
 Writes into OUT_DIR: face.ply (fitted mesh, left-camera frame, mm, template connectivity and
-vertex order), sparse.ply (the sparse corners, same frame), params.json, timings.json, and with
-texture face.obj / face.mtl / face_texture.png. All files appear only when every stage
+vertex order), sparse.ply (the sparse corners, same frame), fill.ply (the fill points the fit
+also used where no corner is, same frame; workbench/stereo/fill.py), params.json, timings.json,
+and with texture face.obj / face.mtl / face_texture.png. All files appear only when every stage
 succeeded; on failure the pipeline writes error.json (stage, error, file/field) and exits 2 for
 invalid input, 1 for a capture the method cannot handle (README: Exit codes).
 
@@ -32,7 +33,7 @@ from pathlib import Path
 from workbench import io, log
 from workbench.types import StageError
 
-RESULT_FILES = ("face.ply", "sparse.ply", "params.json", "timings.json", "face.obj", "face.mtl",
+RESULT_FILES = ("face.ply", "sparse.ply", "fill.ply", "params.json", "timings.json", "face.obj", "face.mtl",
                 "face_texture.png", "report.html", "landmarks.json", "landmarks.png")
 
 
@@ -66,6 +67,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
         io.write_ply_mesh(tmp / "face.ply", rec.vertices_cam_mm, rec.template.faces,
                           comment="fitted face; left camera frame (OpenCV), mm; template vertex order")
         io.write_ply_points(tmp / "sparse.ply", rec.points_cam_mm, rec.sparse.colors_rgb)
+        io.write_ply_points(tmp / "fill.ply", rec.fill_cam_mm, None if rec.fill is None else rec.fill.colors_rgb)
         if texture:
             t1 = time.perf_counter()
             _texture(tmp, rec, capture)

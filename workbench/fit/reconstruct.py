@@ -23,6 +23,7 @@ from workbench import log
 from workbench.fit.alignment import Similarity, box_scale, horn_similarity
 from workbench.fit.deformation import FitConfig, FitResult, fit_template
 from workbench.io import KEY_POINT_NAMES, Capture
+from workbench.stereo.fill import FillPoints, fill_points
 from workbench.stereo.two_view import SparseResult, StereoConfig, reconstruct_sparse, triangulate_raw
 from workbench.fit.template import Template, load_template
 from workbench.types import StageError
@@ -42,6 +43,7 @@ class Reconstruction:
 
     vertices_cam_mm : (n, 3) fitted mesh, left-camera frame, mm (template connectivity)
     points_cam_mm   : (m, 3) the sparse corners in the same frame and unit
+    fill_cam_mm     : (k, 3) the fill points (:mod:`workbench.stereo.fill`) the fit also used
     landmarks_cam_mm: (5, 3) triangulated key points (order io.KEY_POINT_NAMES)
     """
 
@@ -55,6 +57,8 @@ class Reconstruction:
     scale_source: str
     alignment: dict
     timings_s: dict
+    fill: FillPoints | None = None
+    fill_cam_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 def build_config(matcher: str = "relaxation", fit: str = "fine", template: str = "full",
@@ -165,20 +169,28 @@ def reconstruct(capture: Capture, config: ReconstructConfig = ReconstructConfig(
     timings["alignment"] = time.perf_counter() - t1
     log.info("alignment: scale %.4f (%s), box factor %.3f", T.scale, source, report["box_scale_factor"])
 
+    fill = None
+    if config.stereo.fill.enabled:
+        fill = fill_points(sparse, config.stereo.fill, config.stereo.matching)
+        timings["stereo.fill"] = fill.seconds
+        log.info("fill: %d points where no corner is%s", len(fill.points_cam),
+                 f" ({fill.stats['skipped']})" if "skipped" in fill.stats else "")
+    fill_mm = (fill.points_cam if fill is not None else np.zeros((0, 3))) * mm_per_unit
     pts_mm = sparse.points_cam * mm_per_unit
     t2 = time.perf_counter()
-    fit = fit_template(template, pts_mm, T, config.fit, landmarks_cam=lm_mm)
+    fit = fit_template(template, np.vstack([pts_mm, fill_mm]), T, config.fit, landmarks_cam=lm_mm)
     if not sparse.metric:
         c, cues = _size_prior_correction(template, fit)
         report["scale_cues_mm_per_unit"] = {k: v * mm_per_unit for k, v in cues.items()}
-        fit, pts_mm, lm_mm = _rescaled(fit, c), pts_mm * c, lm_mm * c
+        fit, pts_mm, lm_mm, fill_mm = _rescaled(fit, c), pts_mm * c, lm_mm * c, fill_mm * c
         mm_per_unit *= c
         source = ("size prior: geometric mean of the key-point spread and the fitted face width "
                   "(general rig without baseline_mm: stereo scale unknown; adult norms, ~4 % per SD)")
         report["scale_used"] = source
     timings["fit"] = time.perf_counter() - t2
     timings["total"] = time.perf_counter() - t0
-    return Reconstruction(template, sparse, fit, fit.vertices_cam, pts_mm, lm_mm, mm_per_unit, source, report, timings)
+    return Reconstruction(template, sparse, fit, fit.vertices_cam, pts_mm, lm_mm, mm_per_unit, source, report, timings,
+                          fill, fill_mm)
 
 
 # full-template vertices at the two ends of the face width at eye level (MediaPipe canonical face)
@@ -243,7 +255,9 @@ def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig
         "correspondence": {"matched": int(len(fit.correspondence.vertex_indices)),
                            "gated": int(fit.correspondence.n_gated),
                            "template_vertices": rec.template.n_vertices,
-                           "sparse_points": int(len(rec.points_cam_mm))},
+                           "sparse_points": int(len(rec.points_cam_mm)),
+                           "fill_points": int(len(rec.fill_cam_mm))},
+        "fill": None if rec.fill is None else rec.fill.stats,
         "residuals": {"rms_mm": last["rms_mm"], "rms_normal_mm": last["rms_normal_mm"],
                       "iterations": len(fit.history), "history": list(fit.history)},
         "stereo": {"stats": rec.sparse.stats, "check": rec.sparse.check,

@@ -38,6 +38,7 @@ import numpy as np
 
 from workbench import _checks
 from workbench.stereo.corners import CornersConfig, detect_corners
+from workbench.stereo.fill import FillConfig
 from workbench.stereo.matching import MatchingConfig, Verification, local_affines, match_corners, predict_right, refine_affine, verify_matches, warped_ncc
 from workbench.stereo.segmentation import SegmentationConfig, SkinResult, segment_skin
 from workbench.types import StageError
@@ -59,6 +60,7 @@ class StereoConfig:
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     corners: CornersConfig = field(default_factory=CornersConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
+    fill: FillConfig = field(default_factory=FillConfig)
     max_reprojection_px: float = 2.0
     min_points: int = 8
     sift_max_features: int = 2000
