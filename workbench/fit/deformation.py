@@ -29,6 +29,7 @@ from workbench import _checks
 from workbench.fit.alignment import Similarity, horn_similarity
 from workbench.fit.correspondence import Correspondence, CorrespondenceConfig, hungarian_correspondence
 from workbench.fit.template import Template
+from workbench.surface.closest import MeshScene
 from workbench.types import StageError
 
 FIT_MODES = ("none", "paper", "joint", "fine")
@@ -261,8 +262,6 @@ def _refine_similarity_point_to_plane(T: Similarity, src, n_t, dst, kp_src, kp_d
 
 def _closest_on_mesh(verts, faces, pts):
     """Closest surface point of each query: (points (k,3), face ids (k,), barycentrics (k,3))."""
-    from workbench.surface.closest import MeshScene
-
     r = MeshScene(verts, faces).closest(pts)
     return r.points, r.face_ids, r.barycentric
 

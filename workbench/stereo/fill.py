@@ -154,15 +154,6 @@ def fill_points(sparse, config: FillConfig = FillConfig(), matching=None) -> Fil
     if n_disp > config.max_disparities:
         return _empty({"skipped": f"the corners' disparities span {n_disp} px after rectification "
                                   f"(> max_disparities {config.max_disparities})"}, t0)
-    maps = [cv2.initUndistortRectifyMap(K, None, R, P, (w, h), cv2.CV_32FC1)
-            for K, R, P in ((g.K_left, R1, P1), (g.K_right, R2, P2))]
-    rect = [cv2.remap(_normalise_contrast(im, config.lcn_sigma_px), mx, my, cv2.INTER_LINEAR)
-            for im, (mx, my) in zip((gray_l, gray_r), maps)]
-    b = config.block_px
-    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=n_disp, blockSize=b, P1=8 * b * b, P2=32 * b * b,
-                                 disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2)
-    disp = sgbm.compute(rect[0], rect[1]).astype(np.float32) / 16.0
-
     # candidates: a grid over the eroded mask, away from every corner match
     k = 2 * config.erode_px + 1
     inner = cv2.erode(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
@@ -174,8 +165,29 @@ def fill_points(sparse, config: FillConfig = FillConfig(), matching=None) -> Fil
     stats = {"candidates": int(len(q)), "sgbm_disparity_range_px": [lo, lo + n_disp]}
     if len(q) == 0:
         return _empty({**stats, "skipped": "the corner matches cover the whole mask"}, t0)
-    qr = to_rect(q, g.K_left, R1, P1).astype(np.float32)
-    d = cv2.remap(disp, qr[:, 0].reshape(-1, 1), qr[:, 1].reshape(-1, 1), cv2.INTER_NEAREST).ravel()
+    qr = to_rect(q, g.K_left, R1, P1)
+    # SGBM only over the candidates' box in the rectified pair (both views the same columns,
+    # so disparities are unchanged), widened by the search range on the left and by the
+    # normalisation's and block's reach: a third of the pixels of the whole frame
+    b = config.block_px
+    pad = int(np.ceil(3 * config.lcn_sigma_px)) + b
+    r0, r1 = max(int(np.floor(qr[:, 1].min())) - pad, 0), min(int(np.ceil(qr[:, 1].max())) + pad + 1, h)
+    c0 = max(int(np.floor(qr[:, 0].min())) - pad - max(lo + n_disp, 0), 0)
+    c1 = min(int(np.ceil(qr[:, 0].max())) + pad + 1, w)
+    if r1 - r0 < 2 * pad or c1 - c0 < 2 * pad:
+        return _empty({**stats, "skipped": "the face falls outside the rectified frame"}, t0)
+    rect = []
+    for im, K, R, P in ((gray_l, g.K_left, R1, P1), (gray_r, g.K_right, R2, P2)):
+        mx, my = cv2.initUndistortRectifyMap(K, None, R, P, (w, h), cv2.CV_32FC1)
+        rect.append(_normalise_contrast(cv2.remap(im, mx[r0:r1, c0:c1], my[r0:r1, c0:c1], cv2.INTER_LINEAR),
+                                        config.lcn_sigma_px))
+    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=n_disp, blockSize=b, P1=8 * b * b, P2=32 * b * b,
+                                 disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2)
+    disp = sgbm.compute(rect[0], rect[1]).astype(np.float32) / 16.0
+    iu, iv = np.rint(qr[:, 0]).astype(int) - c0, np.rint(qr[:, 1]).astype(int) - r0
+    inside = (iu >= 0) & (iu < disp.shape[1]) & (iv >= 0) & (iv < disp.shape[0])
+    d = np.full(len(q), -np.inf)
+    d[inside] = disp[iv[inside], iu[inside]]
     ok = d >= lo  # SGBM marks pixels without a unique, consistent disparity below minDisparity
     q, qr, d = q[ok], qr[ok], d[ok].astype(np.float64)
     stats["with_disparity"] = int(len(q))

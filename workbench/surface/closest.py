@@ -2,7 +2,7 @@
 
 Every question of the form "where is the surface" goes through :class:`MeshScene`: the fit's
 closest surface points (:mod:`workbench.fit.deformation`), point-to-surface distances for the
-evaluation, the NoW scan-to-mesh error and mesh quality (:func:`point_to_surface_mm`, the one
+evaluation and the NoW scan-to-mesh error (:func:`point_to_surface_mm`, the one
 distance function), and camera rays for the renderer and the texture bake's visibility
 (:meth:`MeshScene.cast`). The scene is Open3D's Embree BVH on the CPU: no display, no GPU,
 results independent of the thread count.
@@ -25,6 +25,8 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+# imported with the module: a first query must not pay Open3D's 0.4 s import inside a timed stage
+import open3d as o3d
 
 from workbench import _checks
 
@@ -129,8 +131,6 @@ class MeshScene:
     """
 
     def __init__(self, vertices, faces, nthreads: int | None = None):
-        import open3d as o3d
-
         if nthreads is None:
             nthreads = default_threads()
         self.vertices = _checks.as_array(vertices, "vertices", (-1, 3))
