@@ -9,7 +9,8 @@ ratio does not). Per capture (default: the four subjects of the shared stereo de
 the bundled sample):
 
 - ``core``    : timings.json ``total`` of a reconstruct without texture or report (the method);
-- ``texture`` : timings.json ``texture`` (bake plus writing face.obj / face_texture.png), with
+- ``texture`` : timings.json ``texture`` (the bake; writing face.obj / face_texture.png is
+                ``texture_files``), with
                 the bake alone (median of 5 bakes of the same reconstruction) and the texture's
                 PNG encoding beside it;
 - ``report``  : wall time of a reconstruct with texture and report minus one without the report

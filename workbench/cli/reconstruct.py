@@ -31,6 +31,7 @@ from pathlib import Path
 
 
 from workbench import io, log
+from workbench.texture import texturing
 from workbench.types import StageError
 
 RESULT_FILES = ("face.ply", "sparse.ply", "fill.ply", "params.json", "timings.json", "face.obj", "face.mtl",
@@ -70,8 +71,11 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
         io.write_ply_points(tmp / "fill.ply", rec.fill_cam_mm, None if rec.fill is None else rec.fill.colors_rgb)
         if texture:
             t1 = time.perf_counter()
-            _texture(tmp, rec, capture)
-            timings["texture"] = time.perf_counter() - t1
+            tm = texturing.texture_reconstruction(rec, capture)
+            t2 = time.perf_counter()
+            texturing.write_textured_obj(tmp, tm.vertices, tm.faces, tm.uvs, tm.texture_rgb)
+            # "texture" is the bake (in memory), as issue 12 measures it; writing the files apart
+            timings["texture"], timings["texture_files"] = t2 - t1, time.perf_counter() - t2
         timings["reconstruct_with_outputs"] = time.perf_counter() - t0
         if auto is not None:
             from workbench.fit.landmarks_auto import landmarks_json, overlay_image
@@ -88,13 +92,6 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
         for f in sorted(tmp.iterdir()):
             shutil.move(str(f), out_dir / f.name)
     return params
-
-
-def _texture(tmp: Path, rec, capture) -> None:
-    from workbench.texture import texturing
-
-    tm = texturing.texture_reconstruction(rec, capture)
-    texturing.write_textured_obj(tmp, tm.vertices, tm.faces, tm.uvs, tm.texture_rgb)
 
 
 def main(argv=None) -> int:
