@@ -42,30 +42,14 @@ def _load_reconstruction(rdir: Path):
     from workbench.fit.alignment import Similarity
     from workbench.fit.template import load_template
 
-    ppath = rdir / "params.json"
     if not rdir.is_dir():
         raise io.CaptureError(f"{rdir}: reconstruct folder does not exist", file=rdir)
-    if not ppath.exists() and not ppath.is_symlink():
-        raise io.CaptureError(f"{ppath}: params.json is missing (is {rdir} a reconstruct output folder?)", file=ppath)
-    params = io.read_json(ppath)
-    variant = params.get("template")
-    if variant not in ("full", "paper"):
-        raise io.CaptureError(f"{ppath}: 'template' must be \"full\" or \"paper\"; got {str(variant)[:40]!r}",
-                              file=ppath, field="template")
-    cft = params.get("camera_from_template")
-    if not isinstance(cft, dict):
-        raise io.CaptureError(f"{ppath}: 'camera_from_template' must be an object {{R, t, scale}}", file=ppath,
-                              field="camera_from_template")
-    R = io.numeric_array(cft.get("R"), (3, 3), ppath, "camera_from_template.R")
-    t = io.numeric_array(cft.get("t"), (3,), ppath, "camera_from_template.t")
-    scale = cft.get("scale")
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (np.isfinite(scale) and scale > 0):
-        raise io.CaptureError(f"{ppath}: 'camera_from_template.scale' must be a positive number; got "
-                              f"{str(scale)[:40]!r}", file=ppath, field="camera_from_template.scale")
+    rp = io.read_reconstruct_params(rdir / "params.json")   # the same checks as telepresence's
+    params, variant = rp.data, rp.template
     try:
-        sim = Similarity(R, t, float(scale))
+        sim = Similarity(rp.R, rp.t, rp.scale)
     except ValueError as exc:
-        raise io.CaptureError(f"{ppath}: 'camera_from_template' is not a similarity ({exc})", file=ppath,
+        raise io.CaptureError(f"{rp.path}: 'camera_from_template' is not a similarity ({exc})", file=rp.path,
                               field="camera_from_template") from exc
     template = load_template(variant)
     fpath = rdir / "face.ply"
