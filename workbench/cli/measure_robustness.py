@@ -4,7 +4,8 @@
         [--json OUT.json]
 
 Per subject (capture/ + gt/) of each dataset: its conditions (gt/meta.json ``hard_conditions``),
-verified matches, the fraction within 1.5 px of the true correspondence, scan-to-mesh error
+verified matches, fill points (workbench/stereo/fill.py), the fraction of matches within 1.5 px of the
+true correspondence, scan-to-mesh error
 after rigid alignment (median / p90) and as-is on metric rigs, the scale error of general
 rigs (mm per stereo unit against the true baseline), and the method core time as a multiple of
 OpenCV SIFT detect+describe of both images plus a 2-NN ratio-test match of the same pair,
@@ -89,7 +90,7 @@ def run_one(subject: Path, capture, gt, config, pixel_metrics: bool = True) -> d
     pred_lm = rec.vertices_cam_mm[[rec.template.key_points[k] for k in io.KEY_POINT_NAMES]]
     e = scan_to_mesh(gt.mesh_vertices_mm, five["nose_tip"], rec.vertices_cam_mm, rec.template.faces,
                      landmark_pairs=(gt_lm, pred_lm))
-    out = {"points": int(len(rec.points_cam_mm)), "corners": rec.sparse.stats["corners"],
+    out = {"points": int(len(rec.points_cam_mm)), "fill": int(len(rec.fill_cam_mm)), "corners": rec.sparse.stats["corners"],
            "core_s": core, "rigid": e["rigid"], "as_is": e["as_is"], "metric": bool(rec.sparse.metric),
            "scale_source": rec.scale_source}
     if pixel_metrics:  # the ground truth's pixels are those of the native capture
@@ -119,7 +120,7 @@ def main(argv=None) -> int:
         subjects = sorted(p for p in ds.iterdir() if (p / "capture").is_dir() and (p / "gt").is_dir())
         rows = []
         print(f"\n{ds.name}")
-        print(f"{'subject':11s} {'rig':8s} {'conditions':58s} {'pts':>4s} {'<1.5px':>6s} {'rigid med':>9s} "
+        print(f"{'subject':11s} {'rig':8s} {'conditions':58s} {'pts':>4s} {'fill':>4s} {'<1.5px':>6s} {'rigid med':>9s} "
               f"{'p90':>5s} {'as-is':>5s} {'scale err':>9s} {'core xSIFT':>10s}")
         for subject in subjects:
             meta = json.loads((subject / "gt" / "meta.json").read_text())
@@ -134,7 +135,7 @@ def main(argv=None) -> int:
                 continue
             se = f"{100 * r['scale_error']:+8.1f}%" if "scale_error" in r else f"{'metric':>9s}"
             asis = f"{r['as_is']['median']:5.2f}" if r["metric"] else "  -  "
-            print(f"{subject.name:11s} {cap.calib.rig:8s} {cond:58s} {r['points']:4d} "
+            print(f"{subject.name:11s} {cap.calib.rig:8s} {cond:58s} {r['points']:4d} {r['fill']:4d} "
                   f"{100 * r.get('frac_within_1p5px', float('nan')):5.1f}% {r['rigid']['median']:9.2f} "
                   f"{r['rigid']['p90']:5.2f} {asis} {se} {r['core_s'] / r['sift_s']:10.2f}")
         ok = [r for r in rows if "error" not in r]
