@@ -4,9 +4,9 @@
         [--json OUT.json]
 
 Per subject (capture/ + gt/) of each dataset: its conditions (gt/meta.json ``hard_conditions``),
-verified matches, fill points (workbench/stereo/fill.py), the fraction of matches within 1.5 px of the
-true correspondence, scan-to-mesh error
-after rigid alignment (median / p90) and as-is on metric rigs, the scale error of general
+verified matches, fill points (workbench/stereo/fill.py), the fraction of matches within 1.5 px
+of the true correspondence, scan-to-mesh error after rigid alignment (median / p90) and as-is
+on metric rigs, the scale error of general
 rigs (mm per stereo unit against the true baseline), and the method core time as a multiple of
 OpenCV SIFT detect+describe of both images plus a 2-NN ratio-test match of the same pair,
 timed in the same run on one thread.
