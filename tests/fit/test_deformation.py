@@ -170,3 +170,35 @@ def test_expression_aware_fit_finds_the_expression(template):
     d_fit = np.linalg.norm(r.vertices_cam - T.apply(V2), axis=1).mean()
     d_neutral = np.linalg.norm(r.vertices_neutral_cam - T.apply(V2), axis=1).mean()
     assert d_neutral > d_fit
+
+
+@pytest.mark.parametrize("point_to_plane", [False, True])
+def test_pair_weights_act_like_repeated_rows(template, point_to_plane):
+    # weight sqrt(2) on a pair = that pair twice in the least squares (rows, not the normal equations)
+    D = template.basis()
+    rng = np.random.default_rng(4)
+    idx = rng.choice(template.n_vertices, 120, replace=False)
+    target = template.deform(_alpha(template, 5)) + rng.normal(0, 0.5, (template.n_vertices, 3))
+    n = rng.normal(size=(template.n_vertices, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    normals = n[idx] if point_to_plane else None
+    cfg = FitConfig(tikhonov=0.0, refine_similarity=False)
+    ident = Similarity(np.eye(3), np.zeros(3), 1.0)
+    w = np.ones(len(idx))
+    w[:40] = np.sqrt(2.0)
+    a_w, _ = _solve_alpha_similarity(D[idx], template.vertices_mm[idx], target[idx], normals, np.zeros(D.shape[2]),
+                                     cfg, ident, weights=w)
+    rep = np.r_[idx, idx[:40]]
+    a_rep, _ = _solve_alpha_similarity(D[rep], template.vertices_mm[rep], target[rep],
+                                       None if normals is None else np.r_[normals, normals[:40]],
+                                       np.zeros(D.shape[2]), cfg, ident)
+    a_one, _ = _solve_alpha_similarity(D[idx], template.vertices_mm[idx], target[idx], normals, np.zeros(D.shape[2]),
+                                       cfg, ident)
+    np.testing.assert_allclose(a_w, a_rep, atol=1e-8)
+    assert np.abs(a_w - a_one).max() > 1e-3   # and the weights do change the answer
+
+
+def test_point_weights_are_checked(template):
+    alpha, V, T, pts, lm = _scene(template, 3)
+    with pytest.raises(ValueError, match="point_weights"):
+        fit_template(template, pts, T, FitConfig(mode="joint"), landmarks_cam=lm, point_weights=-np.ones(len(pts)))

@@ -5,24 +5,29 @@ reconstructed with the pipeline defaults and measured against its exact mesh. Bo
 per case; measured (seeds 0 and 1, rigid scan-to-mesh median / p90 mm, as-is median on metric
 rigs):
 
-=====================  ========  ===================  ==========
-condition              rig       rigid median / p90   as-is
-=====================  ========  ===================  ==========
-none                   parallel  0.15-0.16 / 0.43-0.47  0.17-0.18
-hand beside the face   parallel  0.15-0.16 / 0.43-0.47  0.16-0.18
-beige board behind     parallel  0.15-0.16 / 0.42-0.47  0.16-0.17
-wood panel behind      parallel  0.15-0.16 / 0.44       0.17-0.18
-neck                   parallel  0.16 / 0.43-0.47       0.17-0.18
-hair                   general   0.19-0.24 / 0.54-0.75  -
-gain, cast, noise      parallel  0.14-0.15 / 0.44-0.45  0.15-0.16
-defocus blur           general   0.18-0.27 / 0.62-0.78  -
-JPEG 76 / 83           parallel  0.17-0.18 / 0.45-0.48  0.17-0.19
-lens distortion        parallel  0.15-0.17 / 0.40-0.45  0.18-0.19
-lens distortion        general   0.19-0.24 / 0.71-0.79  -
-x2 resolution          parallel  0.15 / 0.41-0.42       0.16
-head yaw +25 deg       parallel  0.17-0.19 / 0.57-0.63  0.17-0.19
-head yaw -25 deg       general   0.18-0.24 / 0.51-0.75  -
-=====================  ========  ===================  ==========
+=====================  ========  ======================  ==========
+condition              rig       rigid median / p90      as-is
+=====================  ========  ======================  ==========
+none                   parallel  0.17-0.20 / 0.52-0.62   0.21
+hand beside the face   parallel  0.17-0.20 / 0.52-0.62   0.21
+beige board behind     parallel  0.17-0.20 / 0.52-0.61   0.21
+wood panel behind      parallel  0.17-0.20 / 0.51-0.63   0.20-0.23
+neck                   parallel  0.17-0.19 / 0.52-0.61   0.20-0.21
+hair                   general   0.21-0.27 / 0.77-0.80   -
+gain, cast, noise      parallel  0.18 / 0.57-0.58        0.19-0.20
+defocus blur           general   0.22-0.26 / 0.77-1.03   -
+JPEG 76 / 83           parallel  0.19-0.20 / 0.55-0.68   0.19-0.20
+lens distortion        parallel  0.17-0.20 / 0.51-0.61   0.22
+lens distortion        general   0.20-0.27 / 0.78-0.79   -
+x2 resolution          parallel  0.17-0.21 / 0.48-0.67   0.18-0.21
+head yaw +25 deg       parallel  0.20-0.22 / 0.67-0.81   0.21-0.22
+head yaw -25 deg       general   0.21-0.31 / 0.63-0.79   -
+=====================  ========  ======================  ==========
+
+With the fill points (workbench/stereo/fill.py) these are 0.01-0.05 mm (median) and ~0.1 mm
+(p90) above the corners alone: this rig's procedural skin gives corners everywhere, so the fill
+adds only noise here, while on the dev captures, whose cheeks and jaw have few corners, it
+lowers the hard set's p90 from 2.1 to 1.7 mm.
 """
 from __future__ import annotations
 

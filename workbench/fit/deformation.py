@@ -126,7 +126,7 @@ def _rodrigues(om: np.ndarray) -> np.ndarray:
 
 
 def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: Similarity, kp=None,
-                            fit_alpha: bool = True, lower=None):
+                            fit_alpha: bool = True, lower=None, weights=None):
     """Bounded least squares for alpha together with a small template-frame similarity.
 
     Rows: for each pair, the position x(alpha) = x_rest + Dx alpha, moved by the similarity
@@ -138,6 +138,7 @@ def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: S
     Dx : (m, 3, p) basis at the points; x_rest : (m, 3) positions at alpha = 0; c : (m, 3)
     targets (template frame); kp : optional (Dx, x_rest, c, normals, weight) landmark rows.
     ``lower`` : (p,) lower bounds of alpha (default -1; expression weights use 0).
+    ``weights`` : (m,) weight of each pair's rows (default 1).
     Returns (alpha (p,), cam_from_template composed with S).
     """
     p = Dx.shape[2] if fit_alpha else 0
@@ -154,15 +155,17 @@ def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: S
                 cols.append(d[:, :, None])
         J = np.concatenate(cols, axis=2)                                   # (m, 3, p + n_sim)
         r = c - (x_rest if fit_alpha else x_now)
+        w = np.broadcast_to(np.asarray(w, float), (len(d),))
         if n is None:
-            return w * J.reshape(-1, J.shape[2]), w * r.reshape(-1)
+            return (w[:, None, None] * J).reshape(-1, J.shape[2]), (w[:, None] * r).reshape(-1)
         plane = np.all(np.isfinite(n), axis=1)
-        A1 = np.einsum("md,mdq->mq", n[plane], J[plane])
-        b1 = np.sum(n[plane] * r[plane], axis=1)
-        return (w * np.vstack([A1, J[~plane].reshape(-1, J.shape[2])]),
-                w * np.concatenate([b1, r[~plane].reshape(-1)]))
+        A1 = np.einsum("md,mdq->mq", n[plane], J[plane]) * w[plane, None]
+        b1 = np.sum(n[plane] * r[plane], axis=1) * w[plane]
+        wp = w[~plane]
+        return (np.vstack([A1, (wp[:, None, None] * J[~plane]).reshape(-1, J.shape[2])]),
+                np.concatenate([b1, (wp[:, None] * r[~plane]).reshape(-1)]))
 
-    A, b = rows(Dx, x_rest, c, n, 1.0)
+    A, b = rows(Dx, x_rest, c, n, 1.0 if weights is None else weights)
     if kp is not None:
         Ak, bk = rows(kp[0], kp[1], kp[2], kp[3], np.sqrt(kp[4]))
         A, b = np.vstack([A, Ak]), np.concatenate([b, bk])
@@ -267,7 +270,7 @@ def _closest_on_mesh(verts, faces, pts):
 
 
 def _surface_round(template: Template, D, prior, alpha, offsets, T, P, kp_idx, landmarks_cam, config: FitConfig,
-                   lower=None):
+                   lower=None, pw=None):
     """One fine-mode round against the closest surface points of all corners (template frame).
 
     ``prior`` : (n, n) dense ``fine_smoothness LᵀL + fine_ridge I`` of the offset solve.
@@ -298,7 +301,8 @@ def _surface_round(template: Template, D, prior, alpha, offsets, T, P, kp_idx, l
     kp_rows = None
     if landmarks_cam is not None:
         kp_rows = _landmark_rows(template, D, kp_idx, np.zeros_like(offsets), T, landmarks_cam, config)
-    alpha, T = _solve_alpha_similarity(Db, xr, pts[keep], nn, alpha, config, T, kp_rows, lower=lower)
+    pw = np.ones(len(P)) if pw is None else pw
+    alpha, T = _solve_alpha_similarity(Db, xr, pts[keep], nn, alpha, config, T, kp_rows, lower=lower, weights=pw[keep])
     pts = T.inverse_apply(P)
     # per-vertex normal offsets s: sum_k b_k s_k (n . N_k) = n . (c - sum_k b_k B_k)
     base = template.vertices_mm + D @ alpha
@@ -306,9 +310,10 @@ def _surface_round(template: Template, D, prior, alpha, offsets, T, P, kp_idx, l
     m = int(inside.sum())
     fi, bi, ni, pi = fid[inside], bary[inside], fn[inside], pts[inside]
     xb = np.einsum("kc,kcd->kd", bi, base[faces[fi]])
-    r = np.sum(ni * (pi - xb), axis=1)
+    wi = pw[inside]
+    r = np.sum(ni * (pi - xb), axis=1) * wi
     cols = faces[fi]                                                    # (m, 3)
-    vals = bi * np.einsum("kd,kcd->kc", ni, N[cols])
+    vals = bi * np.einsum("kd,kcd->kc", ni, N[cols]) * wi[:, None]
     # normal equations of W s = r, W (m, n) with three entries a row, accumulated densely: at
     # n = 468 a dense Cholesky beats building and factorising the sparse matrices
     nv = template.n_vertices
@@ -338,7 +343,8 @@ def _solve_spd(M: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def fit_template(template: Template, points_cam: np.ndarray, cam_from_template: Similarity,
-                 config: FitConfig = FitConfig(), landmarks_cam: np.ndarray | None = None) -> FitResult:
+                 config: FitConfig = FitConfig(), landmarks_cam: np.ndarray | None = None,
+                 point_weights: np.ndarray | None = None) -> FitResult:
     """Fit the parametric template to sparse corners.
 
     Parameters
@@ -348,11 +354,16 @@ def fit_template(template: Template, points_cam: np.ndarray, cam_from_template: 
     cam_from_template : the initial similarity (Horn alignment)
     landmarks_cam : (5, 3) optional triangulated key points (order ``io.KEY_POINT_NAMES``),
         used with ``landmark_weight`` when the similarity is re-estimated
+    point_weights : (m,) optional weight of each point's rows in the joint and fine solves
+        (default 1; the fill points of :mod:`workbench.stereo.fill` are noisier than corners)
 
     Raises StageError when fewer than ``min_matches`` template vertices find a corner.
     """
     _checks.check_choice(config.mode, "mode", FIT_MODES)
     P = _checks.as_array(points_cam, "points_cam", (-1, 3))
+    pw = np.ones(len(P)) if point_weights is None else _checks.as_array(point_weights, "point_weights", (len(P),))
+    if np.any(~np.isfinite(pw)) or np.any(pw < 0):
+        raise ValueError("point_weights must be finite and >= 0")
     D = template.basis()
     p_shape = D.shape[2]
     lower = np.full(p_shape, -1.0)
@@ -403,7 +414,8 @@ def fit_template(template: Template, points_cam: np.ndarray, cam_from_template: 
             T_prev = T
             alpha, T = _solve_alpha_similarity(D[vidx], template.vertices_mm[vidx] + offsets[vidx], targets,
                                                normals[vidx] if config.point_to_plane else None, alpha, config, T,
-                                               kp_rows, fit_alpha=config.mode != "none", lower=lower)
+                                               kp_rows, fit_alpha=config.mode != "none", lower=lower,
+                                               weights=pw[corr.point_indices])
         base = template.vertices_mm + D @ alpha
         verts = base + offsets
         res = targets - verts[vidx]
@@ -423,7 +435,7 @@ def fit_template(template: Template, points_cam: np.ndarray, cam_from_template: 
     if config.mode == "fine":
         for k in range(config.surface_rounds):
             alpha, offsets, T, st = _surface_round(template, D, prior, alpha, offsets, T, P, kp_idx, landmarks_cam,
-                                                   config, lower)
+                                                   config, lower, pw)
             history.append({"iteration": len(history), "stage": "surface", **st})
         verts = template.vertices_mm + D @ alpha + offsets
         pts_t = T.inverse_apply(P)

@@ -178,7 +178,9 @@ def reconstruct(capture: Capture, config: ReconstructConfig = ReconstructConfig(
     fill_mm = (fill.points_cam if fill is not None else np.zeros((0, 3))) * mm_per_unit
     pts_mm = sparse.points_cam * mm_per_unit
     t2 = time.perf_counter()
-    fit = fit_template(template, np.vstack([pts_mm, fill_mm]), T, config.fit, landmarks_cam=lm_mm)
+    weights = np.r_[np.ones(len(pts_mm)), np.full(len(fill_mm), config.stereo.fill.weight)]
+    fit = fit_template(template, np.vstack([pts_mm, fill_mm]), T, config.fit, landmarks_cam=lm_mm,
+                       point_weights=weights)
     if not sparse.metric:
         c, cues = _size_prior_correction(template, fit)
         report["scale_cues_mm_per_unit"] = {k: v * mm_per_unit for k, v in cues.items()}

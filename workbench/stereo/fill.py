@@ -43,6 +43,10 @@ class FillConfig:
     max_disparities : a wider search than this (a rig whose rectification stretches the face)
                    skips the fill and says so in its stats (256)
     lcn_sigma_px : scale of the local contrast normalisation before SGBM (4)
+    weight       : weight of a fill point in the fit, a corner's being 1 (1). Fill points are
+                   noisier than corners (weak texture, grazing angles); 0.5 measured better on the
+                   synthetic rig's fully textured faces (rigid p90 0.62 -> 0.54 mm) and worse on the
+                   dev captures (hard set p90 1.70 -> 1.85 mm), so real captures decide
     """
 
     enabled: bool = True
@@ -54,10 +58,13 @@ class FillConfig:
     margin_px: int = 8
     max_disparities: int = 256
     lcn_sigma_px: float = 4.0
+    weight: float = 1.0
 
     def __post_init__(self):
         if self.grid_px < 1 or self.block_px < 1 or self.block_px % 2 == 0:
             raise ValueError(f"grid_px must be >= 1 and block_px odd and >= 1; got {self.grid_px}, {self.block_px}")
+        if not 0.0 <= self.weight <= 1.0:
+            raise ValueError(f"weight must lie in [0, 1]; got {self.weight}")
         if not -1.0 <= self.min_ncc <= 1.0:
             raise ValueError(f"min_ncc must lie in [-1, 1]; got {self.min_ncc}")
 
