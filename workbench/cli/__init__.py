@@ -10,7 +10,15 @@ Modules are imported only for the subcommand that runs, so ``--help`` stays inst
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+
+# The commands run the method on one compute thread, as its speed is stated (a ratio to one-
+# thread SIFT): its dense algebra is small (468 x 468 at most), where BLAS threads on a few
+# cores only contend (measured: the fit 2x slower with OpenBLAS's default threads on 2 cores).
+# Set before any command imports numpy; a value the user exported wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 # subcommand -> module in workbench/cli/, with its one-line purpose
 COMMANDS = {

@@ -103,6 +103,22 @@ def _rodrigues(om: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
 
 
+def _skew_rows(v: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) cross-product matrices [v]x of the rows of ``v``."""
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
+                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+
+
+def _right_jacobian(om: np.ndarray) -> np.ndarray:
+    """J_r of SO(3) at rotation vector ``om``: Rod(om + d) = Rod(om) Rod(J_r d) to first order."""
+    th = float(np.sqrt(om @ om))
+    K = _skew_rows(om[None])[0]
+    if th < 1e-8:
+        return np.eye(3) - 0.5 * K
+    return np.eye(3) - (1 - np.cos(th)) / th ** 2 * K + (th - np.sin(th)) / th ** 3 * (K @ K)
+
+
 def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2D:
     """Fit ``uv ≈ s (R x)[:2] + t`` to the five key points (6 unknowns, 10 equations).
 
@@ -124,13 +140,24 @@ def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2
         R, s, t = unpack(p)
         return ((s * (X @ R[:2].T) + t) - uv).ravel()
 
+    XB = X @ _IMAGE_FROM_TEMPLATE.T   # rows B x: the points in image axes before the rotation
+
+    def jac(p):  # analytic: d(Rod(om) v) = -Rod(om) [v]x J_r(om) d om (the right Jacobian of SO(3))
+        om, s = p[:3], float(np.exp(p[3]))
+        Rod = _rodrigues(om)
+        J = np.empty((len(X), 2, 6))
+        J[:, :, :3] = -s * np.einsum("ij,njk->nik", Rod[:2], _skew_rows(XB)) @ _right_jacobian(om)
+        J[:, :, 3] = s * (XB @ Rod[:2].T)
+        J[:, :, 4:] = np.eye(2)
+        return J.reshape(-1, 6)
+
     p0 = np.r_[0.0, 0.0, 0.0, np.log(max(s0, 1e-9)), uv.mean(0) - s0 * (X.mean(0) @ _IMAGE_FROM_TEMPLATE.T)[:2]]
     scale_px = max(float(np.sqrt((uc ** 2).sum(1).mean())), 1e-9)
     best = None
     for yaw in (0.0, 0.35, -0.35):  # a turned head can start on the wrong side of the nose
         p = p0.copy()
         p[1] = yaw
-        sol = least_squares(resid, p, method="lm")
+        sol = least_squares(resid, p, jac=jac, method="lm")
         if best is None or sol.cost < best.cost:
             best = sol
         if np.sqrt(2 * best.cost / len(X)) < 0.02 * scale_px:  # fits to click noise: no other start needed
