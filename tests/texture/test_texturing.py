@@ -246,5 +246,7 @@ def test_automatic_texture_size_follows_the_image_resolution():
     assert tx.auto_texture_size(v, f, uv, [small]) == 256        # 120 mm seen at 1 px/mm: 120 px per UV unit
     big = tx.View(np.zeros((960, 1280, 3), np.uint8), K * [[4, 4, 4], [4, 4, 4], [1, 1, 1]])
     assert tx.auto_texture_size(v, f, uv, [small, big]) == 1024  # the sharpest view (480 px) decides
+    huge = tx.View(np.zeros((4800, 6400, 3), np.uint8), K * [[20, 20, 20], [20, 20, 20], [1, 1, 1]])
+    assert tx.auto_texture_size(v, f, uv, [huge]) == tx.AUTO_MAX_SIZE_PX == 2048  # 2400 px would ask for 4096
     bake = tx.bake_texture(v, f, uv, [small])
     assert bake.texture_rgb.shape == (256, 256, 3) and bake.stats["size_source"] == "auto"

@@ -17,18 +17,42 @@ from workbench import io, log
 # ----------------------------------------------------------------------------- image figures
 
 
+# report panels are at most this wide: a 40 MP capture drew 14592 px, 31 MB figures
+FIGURE_MAX_WIDTH_PX = 1280
+
+
+def _display(img: np.ndarray):
+    """``img`` at most :data:`FIGURE_MAX_WIDTH_PX` wide (INTER_AREA), and the scale used."""
+    import cv2
+
+    s = min(1.0, FIGURE_MAX_WIDTH_PX / img.shape[1])
+    if s == 1.0:
+        return img, 1.0
+    size = (max(1, round(img.shape[1] * s)), max(1, round(img.shape[0] * s)))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA), s
+
+
+def _px(uv, s: float) -> tuple[int, int]:
+    """A raw pixel position drawn at display scale ``s`` (pixel centres map to pixel centres)."""
+    return int(round((uv[0] + 0.5) * s - 0.5)), int(round((uv[1] + 0.5) * s - 0.5))
+
+
 def skin_figure(capture, sparse) -> np.ndarray:
     """Skin mask with its box and row/column-sum profiles, left | right (paper fig 2)."""
     import cv2
 
     panels = []
     for img, skin in ((capture.left_rgb, sparse.skin_left), (capture.right_rgb, sparse.skin_right)):
+        img, s = _display(img)
+        mask = skin.mask
+        if s != 1.0:
+            mask = cv2.resize(mask.astype(np.uint8), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
         vis = (0.45 * img).astype(np.uint8)
-        vis[skin.mask] = img[skin.mask]
+        vis[mask] = img[mask]
         u0, v0, u1, v1 = skin.box_px
-        cv2.rectangle(vis, (u0, v0), (u1, v1), (255, 40, 40), 2)
-        cols, rows = skin.mask.sum(axis=0), skin.mask.sum(axis=1)
-        h, w = skin.mask.shape
+        cv2.rectangle(vis, _px((u0, v0), s), _px((u1, v1), s), (255, 40, 40), 2)
+        cols, rows = mask.sum(axis=0), mask.sum(axis=1)
+        h, w = mask.shape
         pc = (h - 1 - 60 * cols / max(cols.max(), 1)).astype(np.int32)
         pr = (60 * rows / max(rows.max(), 1)).astype(np.int32)
         cv2.polylines(vis, [np.c_[np.arange(w), pc].astype(np.int32)], False, (255, 255, 0), 1)
@@ -43,14 +67,15 @@ def match_figure(capture, sparse) -> np.ndarray:
     """Left image with an arrow from each left corner to its match's right position (fig 3)."""
     import cv2
 
-    vis = capture.left_rgb.copy()
-    for (ul, vl), (ur, vr) in zip(sparse.uv_left_px, sparse.uv_right_px):
-        cv2.arrowedLine(vis, (int(round(ul)), int(round(vl))), (int(round(ur)), int(round(vr))),
-                        (40, 255, 40), 1, cv2.LINE_AA, tipLength=0.05)
-        cv2.circle(vis, (int(round(ul)), int(round(vl))), 2, (255, 40, 40), -1)
+    vis, s = _display(capture.left_rgb)
+    vis = vis.copy()
+    for uvl, uvr in zip(sparse.uv_left_px, sparse.uv_right_px):
+        cv2.arrowedLine(vis, _px(uvl, s), _px(uvr, s), (40, 255, 40), 1, cv2.LINE_AA, tipLength=0.05)
+        cv2.circle(vis, _px(uvl, s), 2, (255, 40, 40), -1)
     cv2.putText(vis, f"{len(sparse.uv_left_px)} verified matches ({sparse.check}); arrows: left -> right position",
                 (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-    return np.hstack([vis, capture.right_rgb])
+    right, _ = _display(capture.right_rgb)
+    return np.hstack([vis, right])
 
 
 def _heat(values: np.ndarray, vmax: float) -> np.ndarray:
@@ -149,18 +174,21 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
                    "Left: the template; right: the fitted face in the template's frame, coloured by how far "
                    "each vertex moved (blue 0 mm, red at the 99th percentile).")
     # fig 5: back-projection onto the left photo (its lens model included) + textured 3-D model
+    import cv2
+
+    from workbench.stereo.working import _scale_K
+
     w, h = capture.calib.image_size_px
-    cam = {"K": capture.calib.K_left, "width": w, "height": h, "dist": capture.calib.dist_left}
+    pw = min(w, 640)                                 # panels at most 640 px wide, the capture's aspect
+    ph = int(round(h * pw / w))
+    # drawn at panel size (K scaled with the pixel-centre convention; the lens model is in
+    # normalised coordinates, so it stays): a 40 MP capture rendered at 40 MP took 38 s
+    photo = capture.left_rgb if pw == w else cv2.resize(capture.left_rgb, (pw, ph), interpolation=cv2.INTER_AREA)
+    cam = {"K": _scale_K(capture.calib.K_left, pw / w), "width": pw, "height": ph, "dist": capture.calib.dist_left}
     wire = rendering.render_mesh_layers(rec.vertices_cam_mm, t.faces, view="camera", camera=cam,
                                         vertex_colors=_heat(np.zeros(t.n_vertices), 1.0), wireframe=True,
                                         line_rgb=(0.24, 0.9, 1.0))
-    overlay = rendering.overlay_on_image(capture.left_rgb, wire.rgb, wire.coverage_mask, alpha=0.55)
-    pw = min(w, 640)                                 # panels at most 640 px wide, the capture's aspect
-    ph = int(round(h * pw / w))
-    if pw != w:
-        import cv2
-
-        overlay = cv2.resize(overlay, (pw, ph), interpolation=cv2.INTER_AREA)
+    overlay = rendering.overlay_on_image(photo, wire.rgb, wire.coverage_mask, alpha=0.55)
     panels = [overlay]
     if texture is not None:
         for view in ("front", "left30", "right30"):

@@ -55,7 +55,7 @@ class TextureConfig:
     """Settings of :func:`bake_texture`.
 
     size_px             : texture width = height, texels; None (default): the smallest power
-                          of two in [256, 4096] at which the median texel of the sharpest
+                          of two in [256, 2048] at which the median texel of the sharpest
                           view covers at most ``max_texel_px`` pixels
                           (:func:`auto_texture_size`: 512 for the 640x480 dev set, where a
                           1024 texture only repeats the image at 0.26 px per texel)
@@ -786,8 +786,14 @@ def _sample_rgb(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
     return out.reshape(rows * cols, 3)[:q]
 
 
+# the automatic size stops at 2048 (13 texels per mm across a face): a 40 MP capture asked for
+# 4096, whose 16.8 M texels took 51 s and 5.2 GB to bake for detail a handheld viewer cannot show;
+# TextureConfig.size_px still sets any size
+AUTO_MAX_SIZE_PX = 2048
+
+
 def auto_texture_size(vertices_left, faces, uvs, views, max_texel_px: float = 0.75) -> int:
-    """The texture size a bake needs: the smallest power of two in [256, 4096] at which the
+    """The texture size a bake needs: the smallest power of two in [256, 2048] at which the
     median texel (area-weighted over the triangles in front of the camera) covers at most
     ``max_texel_px`` pixels in the view that sees the surface largest.
 
@@ -808,7 +814,7 @@ def auto_texture_size(vertices_left, faces, uvs, views, max_texel_px: float = 0.
         if r is not None:
             best = max(best, r)
     need = best / max_texel_px                                     # texels per unit of UV
-    return int(min(4096, max(256, 2 ** math.ceil(math.log2(max(need, 1.0))))))
+    return int(min(AUTO_MAX_SIZE_PX, max(256, 2 ** math.ceil(math.log2(max(need, 1.0))))))
 
 
 def _median_px_per_uv(v, f, uv, view: View) -> float | None:
