@@ -17,7 +17,10 @@ import sys
 # thread SIFT): its dense algebra is small (468 x 468 at most), where BLAS threads on a few
 # cores only contend (measured: the fit 2x slower with OpenBLAS's default threads on 2 cores).
 # Set before any command imports numpy; a value the user exported wins.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+# (the measuring commands force them; benchmark's local workers inherit them)
+THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+                   "VECLIB_MAXIMUM_THREADS")
+for _var in THREAD_ENV_VARS:
     os.environ.setdefault(_var, "1")
 
 # subcommand -> module in workbench/cli/, with its one-line purpose

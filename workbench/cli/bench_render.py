@@ -30,8 +30,9 @@ from workbench.cli._paths import REPO
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-             "VECLIB_MAXIMUM_THREADS"):
+from workbench.cli import THREAD_ENV_VARS
+
+for _var in THREAD_ENV_VARS:   # forced, not defaulted: the figures are one-thread figures
     os.environ[_var] = "1"
 
 import argparse

@@ -26,15 +26,10 @@ from __future__ import annotations
 
 from workbench.cli._paths import REPO
 
-import os
-
-# One compute thread per process, set before numpy loads (the local workers inherit it).
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-             "VECLIB_MAXIMUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
+# one compute thread per process: workbench.cli sets it before numpy loads (workers inherit it)
 import argparse
 import logging
+import os
 import sys
 import time
 from datetime import datetime, timezone

@@ -22,13 +22,9 @@ from workbench.cli._paths import REPO
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
-
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one thread, as the SIFT reference
-    os.environ.setdefault(_v, "1")
 
 import numpy as np
 

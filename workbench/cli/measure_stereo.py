@@ -19,7 +19,9 @@ from workbench.cli._paths import REPO
 
 import os
 
-for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+from workbench.cli import THREAD_ENV_VARS
+
+for _v in THREAD_ENV_VARS:   # forced: the figures are one-thread figures
     os.environ[_v] = "1"
 
 import argparse
