@@ -281,12 +281,7 @@ def _decode_image(path: Path, max_pixels: int) -> np.ndarray:
     if path.stat().st_size > MAX_IMAGE_BYTES:
         raise CaptureError(f"{path}: image file is {path.stat().st_size} bytes; at most {MAX_IMAGE_BYTES} accepted",
                            file=path)
-    try:
-        wh = image_header_size(path)
-    except OSError as exc:
-        raise CaptureError(f"{path}: image file is not readable ({exc})", file=path) from exc
-    if wh is not None:
-        _check_pixels(path, *wh, max_pixels)
+    _header_size_checked(path, max_pixels)
     try:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:
@@ -330,7 +325,11 @@ def read_image_gray(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarra
 def image_size_px(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[int, int] | None:
     """(width, height) of an image file from its PNG/JPEG header, without decoding, after the
     file checks and the pixel limit; None for other formats (decode them to know)."""
-    path = check_input_file(path, "an image file")
+    return _header_size_checked(check_input_file(path, "an image file"), max_pixels)
+
+
+def _header_size_checked(path: Path, max_pixels: int) -> tuple[int, int] | None:
+    """The header's (width, height) of a checked file, within the pixel limit; None if unknown."""
     try:
         wh = image_header_size(path)
     except OSError as exc:
