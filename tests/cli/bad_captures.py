@@ -16,6 +16,23 @@ import numpy as np
 SAMPLE = Path(__file__).resolve().parents[2] / "samples" / "sample_capture" / "capture"
 
 
+def rejection(rc, code, err, words, out: Path, result_files=()):
+    """The checks every rejected run shares: ``(problems, last stderr line, error.json or None)``.
+
+    Problems: a wrong exit code (then nothing else is checked), a traceback, words missing from
+    the message, no error.json, result files left behind. Callers add their error.json checks.
+    """
+    if rc != code:
+        return [f"exit code {rc}, expected {code}: {err}"], "", None
+    bad = ["traceback"] if "Traceback" in err else []
+    line = err.strip().splitlines()[-1] if err.strip() else ""
+    bad += [f"message lacks {w!r}: {line}" for w in words if w not in line]
+    bad += [f"result file left: {f}" for f in result_files if (out / f).exists()]
+    if not (out / "error.json").is_file():
+        return bad + ["no error.json"], line, None
+    return bad, line, json.loads((out / "error.json").read_text())
+
+
 def _edit(name, fn):
     def mutate(cap: Path):
         d = json.loads((cap / name).read_text())

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from bad_captures import CASES, SAMPLE, _small_in_large_frame, make_case
+from bad_captures import CASES, SAMPLE, _small_in_large_frame, make_case, rejection
 
 IDS = [c[0] for c in CASES]
 BY_NAME = {c[0]: c for c in CASES}
@@ -26,19 +26,13 @@ def _problems(name, rc, stderr, out: Path, result_files) -> list:
     """What is wrong with one rejected run: empty when it was clean (exit code, message naming
     the file/field and cause, no traceback, error.json, no result files)."""
     _, klass, _, code, words = BY_NAME[name]
-    if rc != code:
-        return [f"exit code {rc}, expected {code}: {stderr}"]
-    bad = ["traceback"] if "Traceback" in stderr else []
-    line = stderr.strip().splitlines()[-1] if stderr.strip() else ""
-    bad += [f"message lacks {w!r}: {line}" for w in words if w not in line]
-    if not (out / "error.json").is_file():
-        return bad + ["no error.json"]
-    err = json.loads((out / "error.json").read_text())
+    bad, line, err = rejection(rc, code, stderr, words, out, result_files)
+    if err is None:
+        return bad
     if err["stage"] == "internal" or err["error"] not in line:
         bad.append(f"error.json {err} does not match the message {line!r}")
     if code == 2 and not (err["stage"] == "input" and Path(err.get("file") or "").name in line):
         bad.append(f"error.json does not name the input file: {err}")
-    bad += [f"result file left: {f}" for f in result_files if (out / f).exists()]
     return bad
 
 

@@ -10,23 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bad_captures import SAMPLE, make_case
+from bad_captures import SAMPLE, make_case, rejection
 from workbench import io
 
 
 def _clean(rc, code, err, words, out: Path, result_files) -> list:
     """What is wrong with one rejected run; empty when it was clean."""
-    if rc != code:
-        return [f"exit code {rc}, expected {code}: {err}"]
-    bad = ["traceback"] if "Traceback" in err else []
-    line = err.strip().splitlines()[-1] if err.strip() else ""
-    bad += [f"message lacks {w!r}: {line}" for w in words if w not in line]
-    if not (out / "error.json").is_file():
-        return bad + ["no error.json"]
-    rec = json.loads((out / "error.json").read_text())
-    if not (rec["stage"] == "input" and rec["error"] in line and Path(rec.get("file") or "").name in line):
+    bad, line, rec = rejection(rc, code, err, words, out, result_files)
+    if rec is not None and not (rec["stage"] == "input" and rec["error"] in line
+                                and Path(rec.get("file") or "").name in line):
         bad.append(f"error.json {rec} does not match the message {line!r}")
-    bad += [f"result file left: {f}" for f in result_files if (out / f).exists()]
     return bad
 
 

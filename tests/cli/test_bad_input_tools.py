@@ -4,7 +4,6 @@ images the method cannot use), a one-line message naming the file/field and the 
 traceback, error.json, and no result files."""
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from collections import Counter
@@ -13,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from bad_captures import (CALIB_CASES, TELE_CASES, make_board_folder, make_calib_case, make_recon_folder,
-                          make_tele_case)
+                          make_tele_case, rejection)
 
 CALIB = {c[0]: c for c in CALIB_CASES}
 TELE = {c[0]: c for c in TELE_CASES}
@@ -21,21 +20,15 @@ TELE = {c[0]: c for c in TELE_CASES}
 
 def _problems(rc, code, err, words, out: Path, result_files=()) -> list:
     """What is wrong with one rejected run; empty when it was clean."""
-    if rc != code:
-        return [f"exit code {rc}, expected {code}: {err}"]
-    bad = ["traceback"] if "Traceback" in err else []
-    line = err.strip().splitlines()[-1] if err.strip() else ""
-    bad += [f"message lacks {w!r}: {line}" for w in words if w not in line]
-    if not (out / "error.json").is_file():
-        return bad + ["no error.json"]
-    rec = json.loads((out / "error.json").read_text())
+    bad, line, rec = rejection(rc, code, err, words, out, result_files)
+    if rec is None:
+        return bad
     if rec["stage"] == "internal" or rec["error"] not in line:
         bad.append(f"error.json {rec} does not match the message {line!r}")
     if code == 2 and not (rec["stage"] == "input" and rec.get("file") and Path(rec["file"]).name in line):
         bad.append(f"error.json does not name the input file: {rec}")
     if code == 1 and rec.get("file") and Path(rec["file"]).name not in line:
         bad.append(f"error.json names a file the message does not: {rec}")
-    bad += [f"result file left: {f}" for f in result_files if (out / f).exists()]
     bad += [f"partial output left: {p.name}" for p in out.iterdir() if p.name.startswith(".")]
     return bad
 
