@@ -364,8 +364,9 @@ def make_working_pair(capture, template, config: WorkingConfig | None = None) ->
     u1, v1 = np.minimum(np.ceil(clicks.max(0) + pad), [w, h]).astype(int)
     crops = [cv2.resize(im[v0:max(v1, v0 + 1), u0:max(u1, u0 + 1)], (64, 64), interpolation=cv2.INTER_AREA)
              .astype(np.int16) for im in (capture.left_rgb, capture.right_rgb)]
-    diff = min(np.abs(small[0] - small[1]).mean(), np.abs(crops[0] - crops[1]).mean())
-    if max(np.abs(small[0] - small[1]).mean(), np.abs(crops[0] - crops[1]).mean()) < 0.5:
+    diffs = [float(np.abs(a[0] - a[1]).mean()) for a in (small, crops)]
+    diff = min(diffs)
+    if max(diffs) < 0.5:
         raise StageError("input", "left.png and right.png are the same image (or nearly: mean difference "
                          f"{diff:.2f} grey levels at 160x120 and around the clicked face); a stereo pair needs "
                          "two views of the face from different positions")
