@@ -196,7 +196,7 @@ def test_emotion_brow_shapes(template, library):
     assert d[brow, 1].min() > 5 and d[inner, 0] < -2                            # raised and drawn together
     assert np.ptp(d[brow, 1]) < np.ptp(library.displacement_mm("sad")[brow, 1])  # flatter than sad's
     happy = library.displacement_mm("happy")
-    assert happy[291, 1] > 5.5 and happy[374, 1] > 1.5   # corners up (AU26 A takes 0.9 mm back), cheek pushes the lower lid
+    assert happy[291, 1] > 5.5 and happy[374, 1] > 1.5   # corners up 8 mm (AU26 B takes 2.4 mm back), cheek pushes the lower lid
 
 
 @pytest.mark.parametrize("method", affect.TRANSFER_METHODS)

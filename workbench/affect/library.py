@@ -71,23 +71,26 @@ _UPPER_FACE = ("forehead", "left_brow", "right_brow")
 # 1983); intensities are multiples of the AU fields (1.0 = grade E, the documented magnitude). The
 # grades are our own choice within each prototype (meshes/EMOTIONS.md says why for each): sad and fear
 # take AU4 at B so that AU1 still wins at the inner brow; surprise takes FACS's AU27 variant at C (a tall
-# oval); happy parts the lips (AU25 E, AU26 A) to bare the upper teeth as a full smile does.
+# oval); happy parts the lips (AU25 E, AU26 B) to bare the upper teeth as a full smile does; anger takes
+# EMFACS's open-mouth prototype (4+5+7+10+23+25,26): the avatar's lips are closed at neutral, so the
+# pressed-lips prototypes (4+5+7+23/24) hardly differ from neutral below the brows.
 EMOTIONS = {
     "neutral": {},
-    "happy": {"AU6": 1.0, "AU12": 1.0, "AU25": 1.0, "AU26": FACS_INTENSITY["A"]},
-    "sad": {"AU1": 1.0, "AU4": FACS_INTENSITY["B"], "AU15": 1.0, "AU17": FACS_INTENSITY["B"]},
+    "happy": {"AU6": 1.0, "AU12": 1.0, "AU25": 1.0, "AU26": FACS_INTENSITY["B"]},
+    "sad": {"AU1": 1.0, "AU4": FACS_INTENSITY["B"], "AU15": 1.0, "AU17": FACS_INTENSITY["C"]},
     "fear": {"AU1": 1.0, "AU2": 1.0, "AU4": FACS_INTENSITY["B"], "AU5": 1.0, "AU7": FACS_INTENSITY["B"], "AU20": 1.0,
-             "AU25": FACS_INTENSITY["C"], "AU26": FACS_INTENSITY["B"]},
+             "AU25": 1.0, "AU26": FACS_INTENSITY["B"]},
     "disgust": {"AU9": 1.0, "AU10": 1.0, "AU15": FACS_INTENSITY["C"],
                 "AU16": FACS_INTENSITY["A"], "AU25": FACS_INTENSITY["B"]},
-    "anger": {"AU4": 1.0, "AU5": FACS_INTENSITY["C"], "AU7": 1.0, "AU23": FACS_INTENSITY["C"], "AU24": 1.0},
+    "anger": {"AU4": 1.0, "AU5": FACS_INTENSITY["C"], "AU7": 1.0, "AU10": FACS_INTENSITY["D"], "AU23": FACS_INTENSITY["C"],
+              "AU25": 1.0, "AU26": FACS_INTENSITY["B"]},
     "surprise": {"AU1": 1.0, "AU2": 1.0, "AU5": FACS_INTENSITY["B"], "AU25": FACS_INTENSITY["C"],
                  "AU27": FACS_INTENSITY["C"]},
 }
 EMFACS = {
     "happy": "AU6+AU12(+AU25+AU26)", "sad": "AU1+AU4+AU15(+AU17)", "surprise": "AU1+AU2+AU5B+AU27(+AU25)",
     "fear": "AU1+AU2+AU4+AU5+AU7+AU20+AU26(+AU25)", "disgust": "AU9+AU10+AU15+AU16(+AU25)",
-    "anger": "AU4+AU5+AU7+AU23+AU24", "neutral": "(none)",
+    "anger": "AU4+AU5+AU7+AU10+AU23+AU25+AU26", "neutral": "(none)",
 }
 
 # Magnitudes at intensity E on the template; sources in meshes/EMOTIONS.md (short keys here).
@@ -123,7 +126,7 @@ AU_SPECS = {
     "AU10": ("upper lip raiser", "upper lip (vermilion and inner lip) up 4 mm at the centre, 2.4 mm near "
              "the corners, 1 mm forward (radius 10 mm); the upper inner lip rises, so the lips part",
              f"{_OWN} ({_FACS})"),
-    "AU12": ("lip corner puller", "lip corners out 6 mm, up 7 mm, back 5.5 mm (10.7 mm); radius 24 mm "
+    "AU12": ("lip corner puller", "lip corners up 8 mm, back 5.5 mm, out 4.5 mm (10.7 mm); radius 24 mm "
              "over lips, cheeks, chin, jaw",
              f"{_JORGE}: oral commissure in a smile 6.5-12.1 mm (mean 9.3); 10.7 mm for a maximal (E) "
              f"smile is {_OWN} within it"),
@@ -523,7 +526,8 @@ def _au_fields(template, sets: dict) -> dict:
         return _bilateral(g, lambda s: _handle(g, corner(s), (disp[0] * s, disp[1], disp[2]), radius,
                                                lower_gate * g.side(s)))
 
-    fields["AU12"] = lip_corner((6.0, 7.0, -5.5), 24.0)
+    # vertical > anterior-posterior > lateral, the order [Coulson 2000] measured in smiles
+    fields["AU12"] = lip_corner((4.5, 8.0, -5.5), 24.0)
     fields["AU15"] = lip_corner((1.0, -5.0, -0.5), 20.0)
     fields["AU20"] = lip_corner((6.0, -1.5, -2.0), 22.0)
 
