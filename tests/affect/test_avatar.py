@@ -131,6 +131,64 @@ def test_a_ray_through_the_mouth_centre_hits_the_interior_when_open(dm, lib, fit
     assert mouth_lo <= dm.faces[t_open].min() < mouth_hi
 
 
+def _hit_part(dm, v, p):
+    """The palette patch (or "face") of the first triangle a ray from the front hits at x, y of ``p``."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(dm.faces.astype(np.uint32)))
+    ray = o3d.core.Tensor([[p[0], p[1], p[2] + 200, 0, 0, -1]], o3d.core.float32)
+    tri = int(scene.cast_rays(ray)["primitive_ids"].numpy()[0])
+    assert 0 <= tri < len(dm.faces)
+    uv = dm.uvs[dm.faces[tri]].mean(0)
+    if uv[1] >= avatar._PALETTE_ROWS:
+        return "face"
+    return avatar._PATCHES[int(uv[0] * len(avatar._PATCHES))]
+
+
+@pytest.mark.parametrize("method", affect.TRANSFER_METHODS)
+def test_expressions_show_their_cues_on_the_display(dm, lib, fitted, template, method):
+    """What a viewer sees at the front, in mm of the displayed (closed-lip, subdivided) avatar."""
+    from workbench.geometry import vertex_normals
+
+    st = dm.neutral(fitted)
+    n0 = st.vertices_mm
+    nf = dm.n_face
+    normals = vertex_normals(n0[:nf], dm.faces[:dm.n_face_triangles])
+
+    def show(e):
+        base = affect.transfer(template.vertices_mm, template.vertices_mm + lib.displacement_mm(e), fitted,
+                               template.faces, template.labels, method)
+        folds = dm.folds_for(lib.emotions[e])
+        d = np.zeros((nf, 3))
+        d[dm.fold_index] = st.size * folds
+        return st.frame(base, folds), np.einsum("ij,ij->i", d, normals)
+
+    corners = [61, 291]
+    rise = lambda v: (v[corners, 1] - n0[corners, 1]).mean()              # noqa: E731
+    gap = lambda v: v[13, 1] - v[14, 1]                                   # noqa: E731
+    teeth = lambda v: _hit_part(dm, v, v[13] + [0, -1.5, 0])              # noqa: E731, just under the upper lip
+    assert teeth(n0) == "face" and abs(gap(n0)) < 0.5                     # neutral: closed lips
+    # happy: the corners rise in the front view (AU12 up 8 mm, less the jaw's share), above the
+    # upper lip's centre; a crescent 8-16 mm tall at the centre bares the upper teeth
+    v, _ = show("happy")
+    assert rise(v) > 5.3 and rise(v) - (v[13, 1] - n0[13, 1]) > 3.0
+    assert 8.0 < gap(v) < 16.0 and teeth(v) == "teeth"
+    # anger (EMFACS's open-mouth prototype): brows down, glabellar furrows, the upper teeth bared
+    v, along = show("anger")
+    glabella = (np.abs(n0[:nf, 0]) < 10) & (n0[:nf, 1] > 10) & (n0[:nf, 1] < 60)
+    assert along[glabella].min() < -1.6
+    assert (v[[336, 107], 1] - n0[[336, 107], 1]).max() < -5.0
+    assert gap(v) > 8.0 and teeth(v) == "teeth"
+    # disgust: the nose wrinkle between the eyes, the upper lip up over the teeth
+    v, along = show("disgust")
+    root = (np.abs(n0[:nf, 0]) < 12) & (n0[:nf, 1] > 10) & (n0[:nf, 1] < 40)
+    assert along[root].min() < -2.0 and teeth(v) == "teeth"
+    # sad: closed lips, the corners down
+    v, _ = show("sad")
+    assert abs(gap(v)) < 0.8 and rise(v) < -4.0
+
+
 def test_display_is_linear_so_blends_stay_smooth(dm, lib, fitted, template):
     st = dm.neutral(fitted)
     frames = {}

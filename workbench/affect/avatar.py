@@ -35,11 +35,13 @@ telepresence receiver derives it at no bandwidth), is:
   (AU4), the transverse lines of the nasal root (AU9), horizontal forehead lines (AU1, AU2) and
   the bunched lower lid of a raised cheek (AU6, AU7 at half: a roll 2.6 mm below the margin,
   the lid-cheek furrow under it, three crow's-feet lines at the outer canthus).
-  Sizes are our judgement, not measurements: grooves along the normal of 1.6 mm (nasolabial,
-  with a 1.8 mm cheek bulge beside it), 2.0 mm (glabellar, 0.7 mm bunching between), 1.5 mm
+  Sizes are our judgement, not measurements: grooves along the normal of 2.2 mm (nasolabial,
+  with a 2.6 mm cheek bulge beside it), 2.8 mm (glabellar, 0.9 mm bunching between), 2.5 mm
   (nasal root), 2.4 mm (forehead, 0.7 mm bunching between lines) and 0.8 mm (lid-cheek furrow,
   crow's feet; the roll 0.9 mm out), Gaussian cross-sections 1.3-2.2 mm wide; deeper than resting wrinkles so that they show at the receiver's display
-  sizes, where a shallower groove on the 2-3 mm refined mesh hardly changes the shading.
+  sizes, where a shallower groove on the 2-3 mm refined mesh hardly changes the shading (at
+  1.6, 2.0 and 1.5 mm the smile's fold, the frown and the nose wrinkle hardly showed in the
+  project's renders at 256 px; under three.js's soft environment light they still show little).
 * **Texture**: the face texture with a palette strip painted into its top rows, which the
   template's UVs never use (v < 0.107): the interior's colours (cavity, teeth, tongue, sclera,
   lid margin) come from there, so every viewer needs one texture and one material.
@@ -67,7 +69,8 @@ _PALETTE_ROWS = 0.09                  # top fraction of the texture used for the
 PALETTE = {
     "cavity": ((52, 18, 20), (8, 3, 3)),           # oral mucosa in shadow -> the dark of the pharynx: an open
                                                    # mouth reads by its dark cavity, not by its teeth
-    "teeth": ((206, 196, 172), (128, 116, 98)),    # soft ivory enamel, front -> back of the arch (cheeks' shadow)
+    "teeth": ((234, 228, 212), (150, 138, 118)),    # enamel front -> back of the arch (cheeks' shadow): at
+                                                   # (206, 196, 172) the smile's teeth looked grey-green
     "tongue": ((122, 56, 56), (58, 26, 26)),       # in the mouth's shadow: darker than lips
     "sclera": ((206, 198, 190), (146, 122, 112)),  # in the open eye -> toward the corners (lid shadow)
     "lid_margin": ((132, 84, 76), (132, 84, 76)),
@@ -686,7 +689,7 @@ def _curve_folds(template, face_v, face_n) -> dict:
     for sgn, ala, corner in ((1, 358, 287), (-1, 129, 57)):
         a, c = v[ala], v[corner]
         pts = [a + [sgn * 2.0, 2.0, 0], 0.55 * a + 0.45 * c + [sgn * 6.0, 0, 0], c + [sgn * 6.0, -4.0, 0]]
-        nl += groove(pts, 1.6, 2.2, ridge=1.8, ridge_off=4.5, ridge_sigma=4.0, side_dir=[sgn, 0.3, 0])
+        nl += groove(pts, 2.2, 2.2, ridge=2.6, ridge_off=4.5, ridge_sigma=4.0, side_dir=[sgn, 0.3, 0])
     out["nasolabial"] = nl
     # glabellar furrows: two vertical lines 4 mm either side of the midline, brow head level upward
     gl = np.zeros_like(face_v)
@@ -695,14 +698,14 @@ def _curve_folds(template, face_v, face_n) -> dict:
         x = sgn * 5.0
         pts = [np.array([x, brow_y - 3.0, 0]), np.array([x * 1.2, brow_y + 14.0, 0])]
         pts = [_on_surface(face_v, p) for p in pts]
-        gl += groove(pts, 2.0, 1.8, ridge=0.7, ridge_off=4.0, ridge_sigma=2.0)
+        gl += groove(pts, 2.8, 1.8, ridge=0.9, ridge_off=4.0, ridge_sigma=2.0)
     out["glabellar"] = gl
     # nasal root: three transverse lines across the bridge between the inner eye corners
     nr = np.zeros_like(face_v)
     y0 = 0.5 * (v[133, 1] + v[362, 1])
     for dy in (-1.0, 3.5, 8.0):
         pts = [_on_surface(face_v, np.array([x, y0 + dy + 0.02 * x * x, 0])) for x in np.linspace(-9, 9, 7)]
-        nr += groove(pts, 1.5, 1.5)
+        nr += groove(pts, 2.5, 1.6)
     out["nasal_root"] = nr
     # forehead: three horizontal lines, gently arched, 12-30 mm above the brows
     fh = np.zeros_like(face_v)
