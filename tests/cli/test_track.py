@@ -164,6 +164,27 @@ def test_sender_object_tracks_a_video(recon, clip):
     assert abs(frames[5].pose_deg[0] - 6.0) < 4.0
 
 
+def test_tracking_source_says_when_it_read_each_frame(recon, clip):
+    """The live server's frame source gives the frame's read time (the start of read -> painted):
+    after the call began, before the tracking of that frame ended."""
+    import time
+
+    from workbench.affect import tracking as tk
+    from workbench.telepresence import codec as tp
+
+    rdir, cap = recon
+    src = tk.TrackingSource(tk.Sender(rdir, capture=cap), clip[0], tp.StreamConfig())
+    try:
+        for _ in range(3):
+            t0 = time.monotonic()
+            values, found, t_read = src.next_frame()
+            t1 = time.monotonic()
+            assert found and values.shape == (tp.StreamConfig().n_channels,)
+            assert t0 <= t_read <= t1
+    finally:
+        src.close()
+
+
 def test_no_camera_is_a_clear_input_error(recon, tmp_path):
     from workbench.cli import telepresence
 

@@ -608,6 +608,45 @@ def test_frame_source_drives_the_stream_and_ends_it():
         np.testing.assert_array_equal(f.values, want[i])
 
 
+def test_read_times_of_a_source_give_read_to_painted_latency():
+    """A source that says when it read each frame (here 80 ms before it returns it, as a tracker
+    would spend) gets read -> painted statistics that are the send -> painted ones plus that time;
+    a source without read times gets none."""
+    from websockets.sync.client import connect
+
+    cfg = tp.StreamConfig(fps=25, keyframe_interval=5)
+    values = tp.quantize(cfg, *(lambda a: (a.weights, a.pose_deg))(tp.scripted_animation(25)))
+
+    class Timed(_Source):
+        def next_frame(self):
+            item = super().next_frame()
+            return None if item is None else (item[0], item[1], time.monotonic() - 0.080)
+
+    for src, timed in ((Timed(values, 25.0, 30), True), (_Source(values, 25.0, 30), False)):
+        srv = LiveServer("<title>t</title>", b"WBAV" + b"\0" * 8, cfg, source=src).start()
+        try:
+            with connect(srv.ws_url, compression=None) as ws:
+                ws.recv(timeout=5)
+                ws.recv(timeout=5)
+                try:
+                    while True:
+                        p = ws.recv(timeout=3)
+                        ws.send(json.dumps({"t": "painted", "seq": p[0] & 0x7F}))
+                except Exception:                                    # the server stops when the source ends
+                    pass
+            assert srv.source_ended.wait(5)
+        finally:
+            srv.stop()
+        st = srv.stats()
+        assert st["latency_ms"] is not None and st["latency_ms"]["count"] >= 10
+        if timed:
+            rp = st["read_to_painted_ms"]
+            assert rp["count"] == st["latency_ms"]["count"]
+            assert 80.0 <= rp["min"] and abs(rp["median"] - st["latency_ms"]["median"] - 80.0) < 20.0
+        else:
+            assert st["read_to_painted_ms"] is None
+
+
 def test_slow_source_does_not_stall_the_page_and_bad_sources_are_refused():
     cfg = tp.StreamConfig(fps=25)
     values = np.zeros((5, cfg.n_channels), np.int64)

@@ -949,6 +949,7 @@ class Sender:
         self.config = config or TrackerConfig()
         self.rec, self.person, self.camera, self.mapping = prepare_sender(rdir, calib, capture, self.config,
                                                                            mapping_path)
+        self.last_read_monotonic: float | None = None    # time.monotonic() when the last frame was read
 
     def fps(self, source) -> float:
         """The frame rate of a video file (a camera: 15, what the stream is set to)."""
@@ -969,13 +970,15 @@ class Sender:
                     wait = t_wall + t_s - time.monotonic()
                     if wait > 0:
                         time.sleep(wait)
+                self.last_read_monotonic = time.monotonic()   # the frame is in hand: latency starts here
                 yield tracker.step(img, t_s)
 
 
 class TrackingSource:
     """A frame source for the live server (``workbench.telepresence.server``: ``fps``,
-    ``next_frame() -> (values, found) | None``, ``paces_itself``, ``close()``): decode -> track ->
-    quantize, one frame per call. A video is paced by the server at its own frame rate; a camera
+    ``next_frame() -> (values, found, t_read) | None``, ``paces_itself``, ``close()``): decode ->
+    track -> quantize, one frame per call; ``t_read`` (monotonic s) is when the frame was read, so
+    the server measures frame read -> painted. A video is paced by the server at its own frame rate; a camera
     paces itself (its reads block until the next frame)."""
 
     def __init__(self, sender: Sender, source, stream_config):
@@ -995,7 +998,7 @@ class TrackingSource:
         self.tracked += 1
         self.found += bool(f.found)
         v = quantize(self.config, f.weights[None], f.pose_deg[None] if self.config.pose else None)[0]
-        return v, bool(f.found)
+        return v, bool(f.found), self.sender.last_read_monotonic
 
     def close(self) -> None:
         self._frames.close()

@@ -240,7 +240,12 @@ def browser_latency(server, seconds: float) -> dict:
             except subprocess.TimeoutExpired:
                 p.kill()
     st = server.stats()
-    return {"ran": True, "seconds": seconds, **st,
+    page = {}
+    for key in ("wait_ms", "paint_ms"):     # the page's own split of its part (telepresence.js paint())
+        x = [r[key] for r in list(server.reports) if r.get("t") == "painted" and isinstance(r.get(key), (int, float))]
+        if x:
+            page[key] = {"median": float(np.median(x)), "p90": float(np.percentile(x, 90)), "count": len(x)}
+    return {"ran": True, "seconds": seconds, **st, "page_ms": page,
             "note": "server send time of a packet to the arrival of the page's 'painted' report for it (sent "
                     "after three.js rendered the frame in requestAnimationFrame): one loopback round trip "
                     "more than send -> painted; headless Chromium, SwiftShader WebGL"}
@@ -461,12 +466,22 @@ def _run(rdir: Path, out: Path, avatar_cfg, stream_cfg, renderer: str, video_crf
     if latency_s > 0:
         from workbench.telepresence.server import LiveServer
 
+        source = None
+        if tracked is not None and sender.get("video") is not None:
+            # the sender loop live in the server (decode -> track -> encode -> send), as --serve --video
+            # runs it, so the latency starts at the frame read, not at a replayed table
+            from workbench.affect import tracking as tk
+
+            source = tk.TrackingSource(tk.Sender(rdir, sender.get("calib"), sender.get("capture")),
+                                       Path(sender["video"]), stream_cfg)
         server = LiveServer(tp.viewer_html(model, live=True, title=f"Telepresence: {rec.name}"), package,
-                            stream_cfg, values).start()
+                            stream_cfg, values if source is None else None, source=source).start()
         try:
             latency = browser_latency(server, latency_s)
         finally:
             server.stop()
+        latency["source"] = ("the sender's video, tracked live in the server (decode -> track -> encode -> send)"
+                             if source is not None else "the script")
 
     duration = animation.duration_s if tracked is None else animation.n_frames / tracked.fps_exact
     stream_kbit = len(stream) * 8 / duration / 1000

@@ -32,11 +32,14 @@ sender (video or camera tracking) passes its own ``source=``. A source is any ob
 ``fps``
     frames per second it produces (float; within 0.5 of the stream's ``StreamConfig.fps``).
 ``next_frame()``
-    returns ``(values, found)`` for the next frame: ``values`` a (C,) int64 row of channel values
-    as :func:`workbench.telepresence.codec.quantize` makes them (``C = config.n_channels``), or
-    ``None`` to repeat the previous row; ``found`` a bool, whether the sender saw a face in this
-    frame (counted in :meth:`LiveServer.stats`). Returns ``None`` when the source has ended: the
-    server sets :attr:`LiveServer.source_ended` and stops (``run()`` returns, ``--serve`` ends).
+    returns ``(values, found)`` or ``(values, found, t_read)`` for the next frame: ``values`` a
+    (C,) int64 row of channel values as :func:`workbench.telepresence.codec.quantize` makes them
+    (``C = config.n_channels``), or ``None`` to repeat the previous row; ``found`` a bool, whether
+    the sender saw a face in this frame (counted in :meth:`LiveServer.stats`); ``t_read`` the
+    ``time.monotonic()`` at which the frame was read from its camera or file, so that the
+    statistics also hold frame read -> painted (``read_to_painted_ms``). Returns ``None`` when the
+    source has ended: the server sets :attr:`LiveServer.source_ended` and stops (``run()``
+    returns, ``--serve`` ends).
 ``paces_itself`` (optional, default False)
     True when ``next_frame`` blocks until its frame is due (a camera): the server then does not
     sleep between frames. Otherwise the server calls it every ``1 / fps`` seconds.
@@ -52,9 +55,11 @@ that it continues from now instead of sending a burst of stale frames. An except
 What is kept
 ------------
 Counters, the last :attr:`ServerLimits.history_kept` finished viewers' summaries, the last
-:attr:`ServerLimits.reports_kept` client reports (each cut to a few small fields), a reservoir of
-:attr:`ServerLimits.latency_samples` send-to-painted latencies: memory does not grow with the
-number of connections, messages or frames.
+:attr:`ServerLimits.reports_kept` client reports (each cut to a few small fields), reservoirs of
+:attr:`ServerLimits.latency_samples` send-to-painted (and, for a source that gives read times,
+read-to-painted) latencies: memory does not grow with the number of connections, messages or
+frames. Both end at the arrival of the page's "painted" report, so they include its trip back
+over loopback: upper bounds of send -> painted and read -> painted.
 """
 from __future__ import annotations
 
@@ -326,7 +331,9 @@ class LiveServer:
         self._viewers: dict[int, _Viewer] = {}
         self._tcp_open = 0
         self._latency = _Reservoir(self.limits.latency_samples)
-        self._ring: list = [None] * _SEQ_MOD     # seq -> (send time, frame number, values) of the last 128 frames
+        self._read_latency = _Reservoir(self.limits.latency_samples)
+        # seq -> (send time, frame number, values, read time or None) of the last 128 frames
+        self._ring: list = [None] * _SEQ_MOD
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -415,6 +422,8 @@ class LiveServer:
                 "refused": {k[8:]: n for k, n in counters.items() if k.startswith("refused_")},
                 "close_codes": {str(k): n for k, n in sorted(self.close_codes.items(), key=lambda kv: str(kv[0]))},
                 "latency_ms": latency,
+                # frame read -> painted report, when the source says when it read each frame
+                "read_to_painted_ms": self._read_latency.summary_ms(),
                 "source_ended": self.source_ended.is_set(), "source_error": self.source_error,
             }
 
@@ -570,9 +579,11 @@ class LiveServer:
             msg["client"] = viewer.id
             seq = msg.get("seq")
             if msg["t"] == "painted" and isinstance(seq, int) and 0 <= seq < _SEQ_MOD and self._ring[seq] is not None:
-                t_sent, frame_no, values = self._ring[seq]
+                t_sent, frame_no, values, t_read = self._ring[seq]
                 if viewer.first_frame is not None and frame_no >= viewer.first_frame:
                     self._latency.add(now - t_sent)
+                    if t_read is not None:
+                        self._read_latency.add(now - t_read)
                     msg["frame"], msg["sent_values"] = frame_no, list(values)
             self.reports.append(msg)
         return True
@@ -595,7 +606,8 @@ class LiveServer:
                 if item is None:
                     log.info("telepresence: the frame source ended after %d frames", i)
                     break
-                values, found = item
+                values, found = item[0], item[1]
+                t_read = float(item[2]) if len(item) > 2 and item[2] is not None else None
                 if values is None:
                     if last is None:
                         raise ValueError("the first frame has no values (None means: repeat the previous row)")
@@ -615,7 +627,7 @@ class LiveServer:
             with self._lock:
                 self.frames_produced += 1
                 self.frames_found += bool(found)
-                self._ring[packet[0] & 0x7F] = (now, i, tuple(int(x) for x in v))
+                self._ring[packet[0] & 0x7F] = (now, i, tuple(int(x) for x in v), t_read)
             self._fan_out(packet, i)
             i += 1
             if not paced:

@@ -498,12 +498,15 @@
       st.rafPending = false;
       const fr = st.latest;
       if (!fr || !st.avatar) return;
+      const tPaint = performance.now();
       const w = fr.values.slice(0, nw).map((x) => x / (2 ** st.cfg.weightBits - 1));
       const pose = st.cfg.pose ? fr.values.slice(nw).map((x) => x * st.cfg.poseStep) : null;
       view.setWeights(w, pose);
       view.render();
       emojiEl.textContent = EMOJI[emoticonOf(w, assets)];
-      report({t: 'painted', seq: fr.seq, values: fr.values, vsum: view.vsum, shown: st.decoder.shown});
+      // where a frame's time goes in the page: waiting for the next animation frame, then the paint
+      report({t: 'painted', seq: fr.seq, values: fr.values, vsum: view.vsum, shown: st.decoder.shown,
+              wait_ms: tPaint - fr.tArrive, paint_ms: performance.now() - tPaint});
       if (view.painted % 10 === 1) {
         const cs = view.canvasStats();
         report({t: 'canvas', hash: cs.hash, ink_px: cs.inkPx, painted: view.painted});
@@ -516,6 +519,7 @@
       st.streamBytes += packet.length;
       const fr = st.decoder.feed(packet);
       if (fr) {
+        fr.tArrive = performance.now();
         st.latest = fr;
         requestPaint();
         if (st.decoder.shown % 50 === 0) console.log(`telepresence-viewer: ${st.decoder.shown} frames shown`);
