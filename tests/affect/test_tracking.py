@@ -102,12 +102,14 @@ def test_fit_recovers_pose_and_intensities_from_noisy_landmarks(template_person)
     R, T = _rot([0.2, 1, 0.1], 15.0), np.array([4.0, -3.0, 10.0])
     lm = _landmarks(p, a, R, T, noise_px=0.5)
     use = np.setdiff1d(np.arange(468), tk._face_oval())
-    cfg = tk.TrackerConfig(iterations=15)
-    st = tk.pnp_state(p, lm, K, use, len(a))
-    st = tk.fit_frame(p, lm, K, st, use, cfg)
-    assert tk.geodesic_deg(st.R, R) < 0.5
-    assert np.abs(st.a - a).max() < 0.15, dict(zip(names, st.a.round(2)))
-    assert st.residual_px < 0.8
+    # non-negative intensities, and signed ones (the default: an AU may act in reverse, so opposing
+    # AUs share a little of the motion)
+    for cfg, tol in ((tk.TrackerConfig(iterations=15, min_intensity=0.0), 0.15), (tk.TrackerConfig(iterations=15), 0.2)):
+        st = tk.pnp_state(p, lm, K, use, len(a))
+        st = tk.fit_frame(p, lm, K, st, use, cfg)
+        assert tk.geodesic_deg(st.R, R) < 0.5
+        assert np.abs(st.a - a).max() < tol, dict(zip(names, st.a.round(2)))
+        assert st.residual_px < 0.8
     # the prototype mapping names happy for the library's happy recipe (AU6 + AU12 + ...)
     from workbench.affect.library import load_library
 
@@ -123,9 +125,10 @@ def test_fit_bounds_hold(template_person):
     lm = _landmarks(p, np.zeros(len(p.basis_names)), np.eye(3), np.zeros(3))
     lm[61] += [0, 40]                        # a wild outlier on a mouth corner
     use = np.setdiff1d(np.arange(468), tk._face_oval())
-    st = tk.fit_frame(p, lm, K, tk.pnp_state(p, lm, K, use, len(p.basis_names)), use, tk.TrackerConfig(iterations=8))
-    assert (st.a >= 0).all() and (st.a <= 1.5).all()
-    assert st.a.max() < 0.3                   # Huber: one outlier does not make an expression
+    cfg = tk.TrackerConfig(iterations=8)
+    st = tk.fit_frame(p, lm, K, tk.pnp_state(p, lm, K, use, len(p.basis_names)), use, cfg)
+    assert (st.a >= cfg.min_intensity).all() and (st.a <= cfg.max_intensity).all()
+    assert np.abs(st.a).max() < 0.3           # Huber: one outlier does not make an expression
     assert tk.geodesic_deg(st.R, np.eye(3)) < 0.5
 
 

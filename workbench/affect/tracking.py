@@ -86,8 +86,11 @@ class TrackerConfig:
                       forward-backward checked) and fit the pose to them with the landmarks
     feature_weight  : weight of a texture point's residual against a landmark's
     min_features    : fewer live points than this: detect new ones
-    min_intensity   : lower bound (< 0 lets an AU act in reverse, e.g. lips pressed = AU26 < 0;
-                      the mapping then sees the positive and negative parts apart)
+    min_intensity   : lower bound (< 0 lets an AU act in reverse, e.g. lips pressed = AU26 < 0,
+                      brows drawn down = AU1 < 0; the mapping then sees the positive and negative
+                      parts apart). -0.5: the scanned model's sad, fear and anger move the face in
+                      directions the library's AUs only reach in reverse; on the dev videos the
+                      cross-validated clear-frame accuracy rose from 48 / 36 % (bound 0) to 63 / 45 %
     min_cutoff_hz, beta, d_cutoff_hz : one-euro filter of weights and rotation; min_cutoff_hz
                       None = no filter
     filter_pose     : filter the rotation too (off: on the dev videos the filtered rotation was
@@ -100,7 +103,7 @@ class TrackerConfig:
     iterations: int = 4
     ridge: float = 4.0
     max_intensity: float = 1.5
-    min_intensity: float = 0.0
+    min_intensity: float = -0.5
     features: bool = True
     feature_weight: float = 1.0
     min_features: int = 40
@@ -110,6 +113,11 @@ class TrackerConfig:
     filter_pose: bool = False
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
+
+    @property
+    def signed(self) -> bool:
+        """Whether intensities may be negative (the mapping then has 2k + 1 inputs)."""
+        return self.min_intensity < 0
 
     def __post_init__(self):
         _checks.check_choice(self.basis, "basis", BASES)
@@ -244,6 +252,13 @@ def features(intensities, signed: bool) -> np.ndarray:
     if signed:
         return np.concatenate([np.maximum(a, 0), np.maximum(-a, 0), np.ones(a.shape[:-1] + (1,))], axis=-1)
     return np.concatenate([a, np.ones(a.shape[:-1] + (1,))], axis=-1)
+
+
+def feature_names(basis_names, signed: bool) -> tuple:
+    """Names of :func:`features`' columns: ``AU1, ..., 1`` or ``AU1+, ..., AU1-, ..., 1``."""
+    if signed:
+        return (*(f"{n}+" for n in basis_names), *(f"{n}-" for n in basis_names), "1")
+    return (*basis_names, "1")
 
 
 def load_mapping(person: PersonModel, path: Path | None = MAPPING_FILE, basis: str = "au") -> Mapping:

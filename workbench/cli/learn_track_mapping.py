@@ -42,10 +42,11 @@ def main(argv=None) -> int:
         A.append(a)
         W.append(mt.read_truth(s)[0][:len(a)])
         names.append(s.name)
-    M = tk.learn_mapping(np.concatenate(A), np.concatenate(W))
+    M = tk.learn_mapping(np.concatenate(A), np.concatenate(W), config.signed)
     mt.write_mapping(args.out, M, person, config.basis, names)
     for k, e in enumerate(tk.EMOTIONS):
-        terms = [f"{M[k, j]:.2f} {n}" for j, n in enumerate((*person.basis_names, "1")) if M[k, j] >= 0.01]
+        names_k = tk.feature_names(person.basis_names, config.signed)
+        terms = [f"{M[k, j]:.2f} {n}" for j, n in enumerate(names_k) if M[k, j] >= 0.01]
         print(f"{e:9s}= " + " + ".join(terms))
     print(f"wrote {args.out}")
     return 0

@@ -126,15 +126,18 @@ def raw_intensities(subject: Path, rdir: Path, config):
 
 
 def write_mapping(path: Path, M, person, basis: str, learned_on: list) -> None:
-    from workbench.affect.tracking import EMOTIONS
+    from workbench.affect.tracking import EMOTIONS, feature_names
 
+    signed = M.shape[1] == 2 * len(person.basis_names) + 1
     io.write_json(path, {
-        "what": "emotion weights = clip(matrix[e] . [intensities..., 1], 0, 1) per emotion e; intensities of the "
+        "what": "emotion weights = clip(matrix[e] . features, 0, 1) per emotion e, features as 'inputs' names them "
+                "(AU+ / AU- the positive and negative parts of a signed intensity, 1 the offset); intensities of the "
                 "tracker's basis fit (workbench.affect.tracking); learned by non-negative least squares of the dev "
                 "videos' true weights (another expression model: the Surrey Face Model's scan-based blendshapes) "
                 "on the tracked intensities; re-learn with python pipelines/learn_track_mapping.py when "
                 "meshes/emotions.json changes (the fingerprint names the basis it was learned on)",
         "basis": basis, "basis_names": list(person.basis_names), "fingerprint": person.fingerprint,
+        "inputs": list(feature_names(person.basis_names, signed)),
         "learned_on": learned_on,
         "matrix": {e: [round(float(x), 4) for x in M[k]] for k, e in enumerate(EMOTIONS)},
     })
@@ -180,7 +183,7 @@ def main(argv=None) -> int:
     for s in subs:
         raw[s.name], persons[s.name] = raw_intensities(s, rdirs[s.name], config)
     truth = {s.name: read_truth(s) for s in subs}
-    mats = {s.name: tk.learn_mapping(raw[s.name], truth[s.name][0][:len(raw[s.name])]) for s in subs}
+    mats = {s.name: tk.learn_mapping(raw[s.name], truth[s.name][0][:len(raw[s.name])], config.signed) for s in subs}
     tmp = args.work / "mappings"
     tmp.mkdir(parents=True, exist_ok=True)
     report = {}
@@ -189,7 +192,7 @@ def main(argv=None) -> int:
         A = np.concatenate([raw[o.name] for o in others])
         Wt = np.concatenate([truth[o.name][0][:len(raw[o.name])] for o in others])
         cv_path, in_path = tmp / f"cv_for_{s.name}.json", tmp / f"in_{s.name}.json"
-        write_mapping(cv_path, tk.learn_mapping(A, Wt), persons[s.name], config.basis, [o.name for o in others])
+        write_mapping(cv_path, tk.learn_mapping(A, Wt, config.signed), persons[s.name], config.basis, [o.name for o in others])
         write_mapping(in_path, mats[s.name], persons[s.name], config.basis, [s.name])
         sift = sift_reference_s(io.read_capture(s / "capture"))
         rows = {}
