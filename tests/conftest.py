@@ -25,14 +25,14 @@ def dev_data() -> Path:
 
 @pytest.fixture(scope="session")
 def template():
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     return load_template("full")
 
 
 @pytest.fixture(scope="session")
 def paper_template():
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     return load_template("paper")
 

@@ -149,7 +149,7 @@ def test_gray_reader_matches_rgb_reader_and_checks_alike(tmp_path):
 
 
 def test_reconstruct_params_read_and_rejected(tmp_path):
-    from workbench.fit import template
+    from workbench import template
 
     assert io.TEMPLATE_VARIANTS == template.TEMPLATE_VARIANTS        # io keeps its own copy (no fit import)
     p = tmp_path / "params.json"

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from workbench.fit.alignment import horn_similarity
-from workbench.stereo.matching import _eight_point, _hartley_T, _sampson
+from workbench.stereo.matching import _eight_point, _hartley_T, sampson_error
 from workbench.surface import quality
 from workbench.types import StageError
 
@@ -77,7 +77,7 @@ def test_eight_point_is_rank_two_and_fits_exact_matches(seed, n):
     assert np.all(np.isfinite(F))
     s = np.linalg.svd(F, compute_uv=False)
     assert s[2] <= 1e-9 * s[0]                       # rank 2 by construction
-    assert np.max(_sampson(F[None], hl, hr)) < 1e-3  # exact matches: on their epipolar lines (px)
+    assert np.max(sampson_error(F[None], hl, hr)) < 1e-3  # exact matches: on their epipolar lines (px)
 
 
 @st.composite
@@ -99,7 +99,7 @@ def test_aspect_ratio_is_at_least_one(mesh):
 @SETTINGS
 @given(seed=seeds, scale=st.floats(0.01, 100.0))
 def test_quality_measures_are_similarity_invariant(seed, scale):
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     t = load_template("paper")
     R = Rotation.random(random_state=seed).as_matrix()
@@ -122,7 +122,7 @@ def test_bounded_fit_stays_in_bounds(seed, mode, gain):
     the fine correction within fine_max_mm, everything finite."""
     from workbench.fit.alignment import Similarity
     from workbench.fit.deformation import FitConfig, fit_template
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     t = load_template("paper")
     rng = np.random.default_rng(seed)
@@ -140,7 +140,7 @@ def test_bounded_fit_stays_in_bounds(seed, mode, gain):
 def test_bounded_fit_without_corners_raises():
     from workbench.fit.alignment import Similarity
     from workbench.fit.deformation import fit_template
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     t = load_template("paper")
     far = np.random.default_rng(0).normal(0, 1, (100, 3)) + [0, 0, 5000.0]

@@ -34,7 +34,7 @@ class Reconstructed:
               mm, template vertex order and connectivity, vertex normals; with a texture,
               ``triangle_uvs`` (v down from the top row) and ``textures[0]`` (the bake, RGB uint8)
     points  : open3d.geometry.PointCloud, the sparse corners, same frame and unit, left-image colours
-    result  : workbench.fit.reconstruct.Reconstruction (numpy arrays, fit, alignment, timings)
+    result  : workbench.pipeline.Reconstruction (numpy arrays, fit, alignment, timings)
     capture : workbench.io.Capture it came from
     texture : workbench.texture.texturing.TexturedMesh or None (``texture=False``)
     """
@@ -79,7 +79,7 @@ def reconstruct(capture, *, matcher: str = "relaxation", fit: str = "fine", temp
     Raises StageError when the data cannot support a stage, CaptureError for a malformed capture.
     """
     from workbench import _checks, io
-    from workbench.fit.reconstruct import build_config, reconstruct as _reconstruct
+    from workbench.pipeline import build_config, reconstruct as _reconstruct
     from workbench.geometry import to_open3d, to_open3d_points
 
     _checks.check_choice(matcher, "matcher", ("svd", "relaxation", "sift"))
@@ -88,7 +88,7 @@ def reconstruct(capture, *, matcher: str = "relaxation", fit: str = "fine", temp
     if landmarks is not None:
         _checks.check_choice(landmarks, "landmarks", ("file", "auto"))
     if isinstance(capture, (str, Path)):
-        from workbench.fit.reconstruct import read_capture_landmarks
+        from workbench.pipeline import read_capture_landmarks
 
         capture, _ = read_capture_landmarks(Path(capture), landmarks)
     elif not isinstance(capture, io.Capture):

@@ -522,7 +522,7 @@ def read_capture(capture_dir: Path) -> Capture:
 
 # ----------------------------------------------------------------------------- reconstruct folders
 
-TEMPLATE_VARIANTS = ("full", "paper")    # as workbench.fit.template (not imported: io stays light)
+TEMPLATE_VARIANTS = ("full", "paper")    # as workbench.template (not imported: io stays light)
 
 
 @dataclass(frozen=True, eq=False)
@@ -773,3 +773,31 @@ def _read_obj(path: Path):
 def rotation_is_valid(R: np.ndarray, tol: float = 1e-6) -> bool:
     R = np.asarray(R, float)
     return R.shape == (3, 3) and np.abs(R @ R.T - np.eye(3)).max() < tol and math.isclose(np.linalg.det(R), 1.0, abs_tol=tol)
+
+
+def display_path(path, start) -> str:
+    """How a report names an input file or folder without an absolute path of this machine.
+
+    ``path`` relative to ``start`` (the output folder) when the two share a folder below the
+    filesystem root; else relative to the working directory when ``path`` lies inside it; else
+    its last two names. Forward slashes.
+
+    Examples
+    --------
+    >>> display_path("/data/run/capture", "/data/run/out")
+    '../capture'
+    >>> display_path("/elsewhere/subject_01/capture", "/tmp/out")
+    'subject_01/capture'
+    """
+    p = Path(os.path.abspath(path))
+    s = Path(os.path.abspath(start))
+    try:
+        common = Path(os.path.commonpath([p, s]))
+    except ValueError:          # different drives
+        common = Path(p.anchor)
+    if common != Path(common.anchor):
+        return Path(os.path.relpath(p, s)).as_posix()
+    cwd = Path(os.getcwd())
+    if cwd != Path(cwd.anchor) and (p == cwd or cwd in p.parents):
+        return p.relative_to(cwd).as_posix()
+    return "/".join(p.parts[-2:])

@@ -257,7 +257,7 @@ def test_eyes_lids_uncover_a_ball_behind_them(dm, lib, fitted):
     # every eye-contour vertex lies in front of the ball (no ball through the lids at neutral)
     import json
 
-    from workbench.fit.template import MESHES_DIR
+    from workbench.template import MESHES_DIR
 
     sets = json.loads((MESHES_DIR / "landmark_sets.json").read_text())
     for side, sign in (("left", 1), ("right", -1)):

@@ -9,7 +9,7 @@ import pytest
 
 from workbench.affect import library as affect
 from workbench.fit.alignment import Similarity
-from workbench.fit.template import MESHES_DIR, REGION_NAMES
+from workbench.template import MESHES_DIR, REGION_NAMES
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def test_emotions_json_is_current_and_deterministic(library):
 
 
 def library_template():
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
     return load_template("full")
 
 

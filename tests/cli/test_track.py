@@ -173,7 +173,9 @@ def test_tracking_source_says_when_it_read_each_frame(recon, clip):
     from workbench.telepresence import codec as tp
 
     rdir, cap = recon
-    src = tk.TrackingSource(tk.Sender(rdir, capture=cap), clip[0], tp.StreamConfig())
+    from workbench.telepresence.sender import TrackingSource
+
+    src = TrackingSource(tk.Sender(rdir, capture=cap), clip[0], tp.StreamConfig())
     try:
         for _ in range(3):
             t0 = time.monotonic()

@@ -16,7 +16,7 @@ from workbench.surface.closest import point_to_surface_mm  # noqa: E402
 
 @pytest.fixture(scope="module")
 def face():
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     t = load_template("full")
     v, f = np.asarray(t.vertices_mm, float), np.asarray(t.faces)

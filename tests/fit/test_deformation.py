@@ -160,7 +160,11 @@ def test_expression_aware_fit_finds_the_expression(template):
     k = rng.integers(0, len(f), 900)
     pts = T.apply(np.einsum("kc,kcd->kd", rng.dirichlet([1, 1, 1], 900), V2[f[k]])) + rng.normal(0, 0.2, (900, 3))
     T0 = horn_similarity(template.key_point_array(KEY_POINT_NAMES), lm)
-    r = fit_template(template, pts, T0, FitConfig(mode="joint", expression=True), landmarks_cam=lm)
+    with pytest.raises(ValueError, match="expression_fields"):
+        fit_template(template, pts, T0, FitConfig(mode="joint", expression=True), landmarks_cam=lm)
+    fields = {e: lib.displacement_mm(e) for e in ("happy", "sad", "fear", "disgust", "anger", "surprise")}
+    r = fit_template(template, pts, T0, FitConfig(mode="joint", expression=True), landmarks_cam=lm,
+                     expression_fields=fields)
     assert set(r.expression) == {"happy", "sad", "fear", "disgust", "anger", "surprise"}
     # Tikhonov and the shape parameters (mouth width, lips) take part of it: 0.39 of 0.8 here
     assert r.expression["happy"] > 0.3

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from workbench import io
-from workbench.fit.reconstruct import ReconstructConfig, reconstruct
+from workbench.pipeline import ReconstructConfig, reconstruct
 from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 
 

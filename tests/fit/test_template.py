@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from workbench.io import read_obj_mesh
-from workbench.fit.template import REGION_NAMES, load_template, template_from_json, template_to_json
+from workbench.template import REGION_NAMES, load_template, template_from_json, template_to_json
 
 
 def test_full_template_keeps_mediapipe_order_in_mm(template, repo_root):

@@ -416,7 +416,7 @@ _RENDER_SCRIPT = """
 import hashlib, sys
 import numpy as np
 from workbench.render import rendering
-from workbench.fit.template import load_template
+from workbench.template import load_template
 t = load_template("full")
 rng = np.random.default_rng(0)
 tex = rng.integers(0, 256, (256, 256, 3)).astype(np.uint8)

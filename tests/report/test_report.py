@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from workbench import io
 from workbench.report import html as report
 from workbench.report.html import Report, format_value, histogram_png, mesh_viewer_html
 
@@ -241,12 +242,12 @@ def test_colormap_and_colorbar():
 
 def test_display_path_never_absolute(tmp_path, monkeypatch):
     run = tmp_path / "runs" / "a"
-    assert report.display_path(tmp_path / "captures" / "s1", run) == "../../captures/s1"
+    assert io.display_path(tmp_path / "captures" / "s1", run) == "../../captures/s1"
     monkeypatch.chdir(tmp_path)
     # sharing only the filesystem root: relative to the working directory, else the last two names
-    assert report.display_path(tmp_path / "captures" / "s1", "/") == "captures/s1"
+    assert io.display_path(tmp_path / "captures" / "s1", "/") == "captures/s1"
     monkeypatch.chdir("/")
-    assert report.display_path(tmp_path / "captures" / "s1", "/") == "captures/s1"
+    assert io.display_path(tmp_path / "captures" / "s1", "/") == "captures/s1"
 
 
 def test_tables_scroll_instead_of_overflowing():

@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 from workbench import io
 from workbench.eval.evaluation import read_ground_truth
 from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
-from workbench.fit.reconstruct import build_config, reconstruct
+from workbench.pipeline import build_config, reconstruct
 from workbench.stereo.fill import FillConfig, fill_points
 from workbench.surface.closest import point_to_surface_mm
 from workbench.synth import synthetic

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from workbench import io
-from workbench.stereo import matching
+from workbench.stereo import depth, matching
 from workbench.stereo import two_view as stereo
 from workbench.types import StageError
 
@@ -21,15 +21,15 @@ K = np.array([[1000.0, 0, 320], [0, 1000, 240], [0, 0, 1]])
 
 def test_depth_of_one_disparity():
     # f = 1000 px, B = 100 mm, d = 150 px -> Z = 666.67 mm; X = Z (420 - 320) / f; Y = 0
-    g = stereo.TwoViewGeometry(K, K, np.eye(3), np.array([-100.0, 0, 0]), "parallel", True)
-    X = stereo.triangulate(g, np.array([[420.0, 240.0]]), np.array([[270.0, 240.0]]))
+    g = depth.TwoViewGeometry(K, K, np.eye(3), np.array([-100.0, 0, 0]), "parallel", True)
+    X = depth.triangulate(g, np.array([[420.0, 240.0]]), np.array([[270.0, 240.0]]))
     assert np.allclose(X, [[66.6667, 0.0, 666.6667]], atol=1e-3)
 
 
 def test_triangulate_rejects_shapes():
-    g = stereo.TwoViewGeometry(K, K, np.eye(3), np.array([-100.0, 0, 0]), "parallel", True)
+    g = depth.TwoViewGeometry(K, K, np.eye(3), np.array([-100.0, 0, 0]), "parallel", True)
     with pytest.raises(ValueError, match="uv_right_px must have shape"):
-        stereo.triangulate(g, np.zeros((3, 2)), np.zeros((2, 2)))
+        depth.triangulate(g, np.zeros((3, 2)), np.zeros((2, 2)))
 
 
 def _face_points(n=400, seed=0):
@@ -53,16 +53,16 @@ def test_general_round_trip_recovers_motion():
     t = np.array([-186.0, 1.1, 25.0])
     uv_l, uv_r = _project(X, K, np.eye(3), np.zeros(3)), _project(X, K_r, R, t)
     ver = matching.verify_matches(uv_l, uv_r, False)
-    R_e, t_e, _ = stereo._pose_from_F(ver.F, K, K_r, uv_l, uv_r)
-    R_e, t_e, _ = stereo._refine_pose(R_e, t_e, K, K_r, uv_l, uv_r)
+    R_e, t_e, _ = depth.pose_from_F(ver.F, K, K_r, uv_l, uv_r)
+    R_e, t_e, _ = depth.refine_pose(R_e, t_e, K, K_r, uv_l, uv_r)
     rot_err = np.degrees(Rotation.from_matrix(R_e @ R.T).magnitude())
     t_err = np.degrees(np.arccos(np.clip(t_e @ t / np.linalg.norm(t), -1, 1)))
     assert rot_err < 0.5 and t_err < 1.0
-    g = stereo.TwoViewGeometry(K, K_r, R_e, t_e, "general", False)
-    Xe = stereo.triangulate(g, uv_l, uv_r) * np.linalg.norm(t)
+    g = depth.TwoViewGeometry(K, K_r, R_e, t_e, "general", False)
+    Xe = depth.triangulate(g, uv_l, uv_r) * np.linalg.norm(t)
     assert np.median(np.linalg.norm(Xe - X, axis=1)) < 0.5
     # the paper's closed form agrees with linear triangulation on exact data
-    assert np.allclose(stereo._depth_paper(g, uv_l, uv_r), Xe / np.linalg.norm(t), rtol=1e-6)
+    assert np.allclose(depth.depth_paper(g, uv_l, uv_r), Xe / np.linalg.norm(t), rtol=1e-6)
 
 
 def _capture(left, right, rig="parallel"):
@@ -87,7 +87,7 @@ def _noisy_wall(seed, shape=(240, 320, 3)):
 
 def _frontal_clicks(width, height, px_per_mm=1.55):
     """The template's five key points seen frontally, centred: plausible clicks."""
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     X = load_template("full").key_point_array(io.KEY_POINT_NAMES)
     uv = X[:, :2] * [px_per_mm, -px_per_mm]

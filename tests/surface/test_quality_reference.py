@@ -72,7 +72,7 @@ def grid(k=7, size=10.0, z=0.0, bump=0.0):
 
 
 def template():
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     t = load_template("full")
     return np.asarray(t.vertices_mm, float), np.asarray(t.faces)

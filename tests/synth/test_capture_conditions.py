@@ -39,7 +39,7 @@ import pytest
 from workbench import io
 from workbench.synth import synthetic
 from workbench.eval.evaluation import read_ground_truth
-from workbench.fit.reconstruct import build_config, reconstruct
+from workbench.pipeline import build_config, reconstruct
 from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 
 CASES = [  # preset, rig, image scale, head yaw (None: the usual small one)

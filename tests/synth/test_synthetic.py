@@ -14,7 +14,7 @@ import pytest
 from workbench import io
 from workbench.synth import synthetic as sy
 from workbench.texture.skin_texture import SkinTextureConfig, make_skin_texture
-from workbench.fit.template import load_template
+from workbench.template import load_template
 
 REPO = Path(__file__).resolve().parents[2]
 

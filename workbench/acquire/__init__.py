@@ -1,4 +1,4 @@
-"""Acquisition: stereo calibration from boards and the landmark picker.
+"""Acquisition: stereo calibration from boards, the landmark picker and the automatic key points.
 
 Public names are imported lazily from their modules (``import workbench.acquire`` stays cheap).
 """
@@ -32,6 +32,16 @@ _EXPORTS = {
     "suggest_board_size": "calibration",
     "underfit_warning": "calibration",
     "with_intrinsics": "calibration",
+    # landmarks_auto (its landmarks_json: acquire.landmarks_auto.landmarks_json)
+    "AutoLandmarks": "landmarks_auto",
+    "AutoLandmarksConfig": "landmarks_auto",
+    "EXTRA_HINT": "landmarks_auto",
+    "REFINE_METHODS": "landmarks_auto",
+    "detect_face_mesh": "landmarks_auto",
+    "detect_key_points": "landmarks_auto",
+    "detector_name": "landmarks_auto",
+    "overlay_image": "landmarks_auto",
+    "read_capture_auto": "landmarks_auto",
     # landmark_picker
     "PickerServer": "landmark_picker",
     "PickerSession": "landmark_picker",

@@ -59,7 +59,7 @@ from functools import lru_cache
 import numpy as np
 
 from workbench import _checks
-from workbench.fit.template import MESHES_DIR
+from workbench.template import MESHES_DIR
 
 SUBDIVISION_ROUNDS = 2
 _PALETTE_ROWS = 0.09                  # top fraction of the texture used for the palette (UVs start at 0.107)
@@ -259,15 +259,15 @@ class DisplayModel:
         return out
 
 
-_LIP_PRESS_MM = 0.2     # each lip moves this far past the halfway point: pressed lips leave no crack
+LIP_PRESS_MM = 0.2     # each lip moves this far past the halfway point: pressed lips leave no crack
 
 
 def _closing_move(d):
     """(k, 3) move of each upper lip vertex toward its lower partner (``d`` = lower - upper):
-    halfway plus :data:`_LIP_PRESS_MM` (the lower one moves by minus this)."""
+    halfway plus :data:`LIP_PRESS_MM` (the lower one moves by minus this)."""
     d = np.asarray(d, float)
     n = np.linalg.norm(d, axis=1, keepdims=True)
-    return 0.5 * d + _LIP_PRESS_MM * d / np.maximum(n, 1e-9)
+    return 0.5 * d + LIP_PRESS_MM * d / np.maximum(n, 1e-9)
 
 
 def jaw_motion(handles_neutral, handle_displacement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -755,7 +755,7 @@ def display_model(variant: str = "full") -> DisplayModel:
     """The display tables of the template ``variant`` (only "full": the MediaPipe numbering)."""
     import scipy.sparse as sp
 
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
     from workbench.geometry import vertex_normals
 
     if variant != "full":

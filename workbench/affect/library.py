@@ -54,7 +54,7 @@ import numpy as np
 from workbench.geometry import boundary_vertices, vertex_adjacency
 
 from workbench import _checks
-from workbench.fit.template import MESHES_DIR, REGION_NAMES
+from workbench.template import MESHES_DIR, REGION_NAMES
 from workbench.types import StageError
 
 TRANSFER_METHODS = ("percentage", "deformation")
@@ -648,7 +648,7 @@ def library_from_json(d: dict, path="<emotions>") -> EmotionLibrary:
 @lru_cache(maxsize=4)
 def load_library(variant: str = "full", path: str | None = None) -> EmotionLibrary:
     """Load ``meshes/emotions.json``; ``"paper"`` restricts it with the paper template's full_index."""
-    from workbench.fit.template import TEMPLATE_VARIANTS, load_template
+    from workbench.template import TEMPLATE_VARIANTS, load_template
 
     _checks.check_choice(variant, "variant", TEMPLATE_VARIANTS)
     p = Path(path) if path else MESHES_DIR / "emotions.json"
@@ -768,7 +768,7 @@ def percentage_transfer(source_neutral, source_target, target_neutral, faces, la
 
     Examples
     --------
-    >>> from workbench.fit.template import load_template
+    >>> from workbench.template import load_template
     >>> t = load_template("full"); d = np.zeros_like(t.vertices_mm); d[4, 1] = 2.0
     >>> out = percentage_transfer(t.vertices_mm, t.vertices_mm + d, 1.5 * t.vertices_mm, t.faces, t.labels)
     >>> round(float(out[4, 1] - 1.5 * t.vertices_mm[4, 1]), 6)
@@ -918,7 +918,7 @@ def read_fitted_face(rdir) -> FittedFace:
     that animate, telepresence and the tracker share."""
     from workbench import io
     from workbench.fit.alignment import Similarity
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     rdir = Path(rdir)
     if not rdir.is_dir():

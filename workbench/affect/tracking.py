@@ -378,9 +378,9 @@ class OneEuro:
 
 
 def _face_oval() -> np.ndarray:
-    from workbench.fit.landmarks_auto import _mediapipe
+    from workbench.acquire.landmarks_auto import mediapipe_module
 
-    _, face_mesh = _mediapipe()
+    _, face_mesh = mediapipe_module()
     return np.array(sorted({a for e in face_mesh.FACEMESH_FACE_OVAL for a in e}), np.int64)
 
 
@@ -391,9 +391,9 @@ class LandmarkDetector:
                  min_tracking_confidence: float = 0.5):
         import warnings
 
-        from workbench.fit.landmarks_auto import _mediapipe
+        from workbench.acquire.landmarks_auto import mediapipe_module
 
-        _, face_mesh = _mediapipe()
+        _, face_mesh = mediapipe_module()
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*GetPrototype", category=UserWarning)
             self._fm = face_mesh.FaceMesh(static_image_mode=static, max_num_faces=1, refine_landmarks=False,
@@ -669,7 +669,7 @@ class TexturePoints:
     def __init__(self, person: PersonModel, K, dist, min_points: int = 40):
         import open3d as o3d
 
-        from workbench.fit.template import load_template
+        from workbench.template import load_template
 
         self.person, self.K, self.dist, self.min_points = person, np.asarray(K, float), dist, int(min_points)
         faces = np.asarray(load_template(person.template_variant).faces)
@@ -987,33 +987,3 @@ class Sender:
                         time.sleep(wait)
                 self.last_read_monotonic = time.monotonic()   # the frame is in hand: latency starts here
                 yield tracker.step(img, t_s)
-
-
-class TrackingSource:
-    """A frame source for the live server (``workbench.telepresence.server``: ``fps``,
-    ``next_frame() -> (values, found, t_read) | None``, ``paces_itself``, ``close()``): decode ->
-    track -> quantize, one frame per call; ``t_read`` (monotonic s) is when the frame was read, so
-    the server measures frame read -> painted. A video is paced by the server at its own frame rate; a camera
-    paces itself (its reads block until the next frame)."""
-
-    def __init__(self, sender: Sender, source, stream_config):
-        self.sender, self.config = sender, stream_config
-        self.paces_itself = isinstance(source, int)
-        self.fps = sender.fps(source)
-        self._frames = sender.frames(source)
-        self.found = self.tracked = 0
-
-    def next_frame(self):
-        from workbench.telepresence.codec import quantize
-
-        try:
-            f = next(self._frames)
-        except StopIteration:
-            return None
-        self.tracked += 1
-        self.found += bool(f.found)
-        v = quantize(self.config, f.weights[None], f.pose_deg[None] if self.config.pose else None)[0]
-        return v, bool(f.found), self.sender.last_read_monotonic
-
-    def close(self) -> None:
-        self._frames.close()

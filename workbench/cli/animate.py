@@ -46,7 +46,7 @@ def _load_reconstruction(rdir: Path):
 
 def _relative(path: Path, start: Path) -> str:
     """``path`` as the outputs name it: relative, never an absolute path of this machine."""
-    from workbench.report.html import display_path
+    from workbench.io import display_path
 
     return display_path(path, start)
 
@@ -112,7 +112,7 @@ def _texture(rdir: Path, params: dict, template, verts, size_px, timings: dict, 
 def _comparison(library, template, verts, sim, frames, other) -> dict:
     """Both transfer methods on the template itself and on the fitted face."""
     from workbench.affect import library as affect
-    from workbench.fit.template import REGION_NAMES
+    from workbench.template import REGION_NAMES
 
     s0 = np.asarray(template.vertices_mm, float)
     on_template, on_face, ratios = [], [], []

@@ -80,7 +80,7 @@ def bench_capture(capture_dir: Path, out: Path, bake_repeats: int = 5) -> dict:
 
     from workbench import io
     from workbench.texture import texturing
-    from workbench.fit.reconstruct import build_config, reconstruct
+    from workbench.pipeline import build_config, reconstruct
 
     capture = io.read_capture(capture_dir)
     sift = sift_reference_s(capture)
@@ -122,7 +122,7 @@ def bench_capture(capture_dir: Path, out: Path, bake_repeats: int = 5) -> dict:
 
 def bench_renders(n_renders: int, gap_s: float = 0.2) -> dict:
     from workbench.render import rendering
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     t = load_template("full")
     rng = np.random.default_rng(0)

@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from workbench import io
     from workbench.affect import library as affect
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     lib = affect.build_library(load_template("full"))
     io.write_json(args.out, affect.library_to_json(lib))

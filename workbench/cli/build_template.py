@@ -14,7 +14,7 @@ from pathlib import Path
 
 
 from workbench import io
-from workbench.fit.template import MESHES_DIR, template_to_json
+from workbench.template import MESHES_DIR, template_to_json
 from workbench.fit.template_build import build_full_template, build_paper_template
 
 

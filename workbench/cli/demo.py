@@ -60,7 +60,7 @@ renderer process.</p></body></html>
 
 def _relative(path: Path, start: Path) -> str:
     """``path`` as the outputs name it: relative, never an absolute path of this machine."""
-    from workbench.report.html import display_path
+    from workbench.io import display_path
 
     return display_path(path, start)
 

@@ -131,7 +131,7 @@ def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, t
     from workbench.synth.board_synth import SyntheticRig, render_rig_views
     from workbench.acquire.calibration import BoardSpec
     from workbench.synth.synthetic import Camera, RenderConfig, StereoRig, render_capture
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     if not 20.0 <= slide_mm <= 300.0:
         raise ValueError(f"slide_mm must lie in [20, 300] mm; got {slide_mm}")

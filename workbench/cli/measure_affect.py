@@ -229,7 +229,7 @@ def _verdict(ok) -> str:
 
 
 def io_name(p, out: Path) -> str:
-    from workbench.report.html import display_path
+    from workbench.io import display_path
 
     return display_path(Path(p), out)
 

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", default="", help="FitConfig overrides, e.g. tikhonov=0,landmark_weight=1")
     args = ap.parse_args(argv)
     from workbench.eval.evaluation import read_ground_truth
-    from workbench.fit.reconstruct import build_config, reconstruct
+    from workbench.pipeline import build_config, reconstruct
 
     overrides = {}
     for kv in filter(None, args.set.split(",")):

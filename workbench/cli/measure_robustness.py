@@ -40,7 +40,7 @@ def resample_capture(capture, factor: float):
     """The capture as a camera with ``factor`` times the pixels would have taken it."""
     import cv2
 
-    from workbench.stereo.working import _scale_K
+    from workbench.stereo.working import scale_K
 
     w, h = capture.calib.image_size_px
     size = (int(round(w * factor)), int(round(h * factor)))
@@ -49,14 +49,14 @@ def resample_capture(capture, factor: float):
     L = cv2.resize(capture.left_rgb, size, interpolation=interp)
     R = cv2.resize(capture.right_rgb, size, interpolation=interp)
     c = capture.calib
-    calib = dataclasses.replace(c, image_size_px=size, K_left=_scale_K(c.K_left, s), K_right=_scale_K(c.K_right, s))
+    calib = dataclasses.replace(c, image_size_px=size, K_left=scale_K(c.K_left, s), K_right=scale_K(c.K_right, s))
     to = lambda uv: s * (uv + 0.5) - 0.5  # noqa: E731
     return io.Capture(capture.path, L, R, calib, to(capture.landmarks_left_px), to(capture.landmarks_right_px))
 
 
 def run_one(subject: Path, capture, gt, config, pixel_metrics: bool = True) -> dict:
     from workbench.eval.evaluation import stereo_metrics
-    from workbench.fit.reconstruct import reconstruct
+    from workbench.pipeline import reconstruct
     from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 
     t0 = time.perf_counter()
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     import cv2
 
     from workbench.eval.evaluation import read_ground_truth
-    from workbench.fit.reconstruct import build_config
+    from workbench.pipeline import build_config
 
     cv2.setNumThreads(1)
     config = build_config()

@@ -13,7 +13,7 @@ invalid input, 1 for a capture the method cannot handle (README: Exit codes).
 
 The five key points come from the capture's landmarks.json (``--landmarks file``, the default)
 or are found in both images (``--landmarks auto``: MediaPipe's face mesh, matched between the
-views; needs ``pip install '.[auto]'``; workbench/fit/landmarks_auto.py), as they are when the capture
+views; needs ``pip install '.[auto]'``; workbench/acquire/landmarks_auto.py), as they are when the capture
 has no landmarks.json. Automatic points are written to OUT_DIR/landmarks.json (capture format:
 check them, correct them with pipelines/pick_landmarks.py, copy them into the capture) and drawn
 in OUT_DIR/landmarks.png.
@@ -45,7 +45,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
     ``landmarks``: "file" (landmarks.json), "auto" (detected) or None (file when the capture
     has one, else auto).
     """
-    from workbench.fit.reconstruct import build_config, params_json, read_capture_landmarks, reconstruct
+    from workbench.pipeline import build_config, params_json, read_capture_landmarks, reconstruct
 
     config = build_config(matcher, fit, template)
     t_lm = time.perf_counter()
@@ -78,7 +78,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
             timings["texture"], timings["texture_files"] = t2 - t1, time.perf_counter() - t2
         timings["reconstruct_with_outputs"] = time.perf_counter() - t0
         if auto is not None:
-            from workbench.fit.landmarks_auto import landmarks_json, overlay_image
+            from workbench.acquire.landmarks_auto import landmarks_json, overlay_image
 
             timings["landmarks_auto"] = t_lm
             io.write_json(tmp / "landmarks.json", landmarks_json(auto))

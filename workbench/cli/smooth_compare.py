@@ -128,7 +128,7 @@ def _gt_points(gt_path: Path):
 
 def _relative(path: Path, start: Path) -> str:
     """``path`` as the outputs name it: relative, never an absolute path of this machine."""
-    from workbench.report.html import display_path
+    from workbench.io import display_path
 
     return display_path(path, start)
 
@@ -188,7 +188,7 @@ def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | No
     from workbench.surface import smoothing
     from workbench.surface.closest import point_to_surface_mm
     from workbench.report.html import Report, colorbar_png
-    from workbench.fit.template import TEMPLATE_VARIANTS, load_template
+    from workbench.template import TEMPLATE_VARIANTS, load_template
 
     t0 = time.perf_counter()
     v, f, uvs, _ = _read_mesh(mesh_path)   # the texture is not shown: geometry is

@@ -57,7 +57,7 @@ def _matches_json(result) -> dict:
 
 
 def _stereo_json(capture, result, config, out_dir: Path) -> dict:
-    from workbench.report.html import display_path
+    from workbench.io import display_path
 
     return {
         "capture": display_path(capture.path, out_dir),  # no absolute path of this machine

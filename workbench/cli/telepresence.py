@@ -20,7 +20,7 @@ writes into DIR: ``avatar.wbav`` (the package), ``stream.wbes`` (the emotion str
 ``viewer.html`` (plays avatar + stream in a browser, no server) and ``report.html``.
 
 ``--serve --video VIDEO`` / ``--serve --camera N`` run the sender in the live server: each frame
-is decoded, tracked, encoded and sent at the source's frame rate (``tracking.TrackingSource``).
+is decoded, tracked, encoded and sent at the source's frame rate (``telepresence.sender.TrackingSource``).
 
 ``--video VIDEO`` (the sender): the stream carries what ``pipelines/track.py`` finds in the
 video of the person (``workbench.affect.tracking``: six emotion weights and the head pose per
@@ -471,9 +471,10 @@ def _run(rdir: Path, out: Path, avatar_cfg, stream_cfg, renderer: str, video_crf
             # the sender loop live in the server (decode -> track -> encode -> send), as --serve --video
             # runs it, so the latency starts at the frame read, not at a replayed table
             from workbench.affect import tracking as tk
+            from workbench.telepresence.sender import TrackingSource
 
-            source = tk.TrackingSource(tk.Sender(rdir, sender.get("calib"), sender.get("capture")),
-                                       Path(sender["video"]), stream_cfg)
+            source = TrackingSource(tk.Sender(rdir, sender.get("calib"), sender.get("capture")),
+                                    Path(sender["video"]), stream_cfg)
         server = LiveServer(tp.viewer_html(model, live=True, title=f"Telepresence: {rec.name}"), package,
                             stream_cfg, values if source is None else None, source=source).start()
         try:
@@ -651,7 +652,9 @@ def _serve_sender(args, avatar_cfg, stream_cfg) -> int:
         src_spec = args.camera if args.camera is not None else args.video
         fps = sender.fps(src_spec)
         cfg = tp.StreamConfig(**{**asdict(stream_cfg), "fps": max(1, int(round(fps)))})
-        source = tk.TrackingSource(sender, src_spec, cfg)
+        from workbench.telepresence.sender import TrackingSource
+
+        source = TrackingSource(sender, src_spec, cfg)
         st = serve(args.reconstruct_dir, args.port, args.seconds, avatar_cfg, cfg, source=source)
     except Exception as exc:  # noqa: BLE001 - one line and an exit code, as the other paths
         return fail("telepresence", exc, None)

@@ -61,7 +61,7 @@ def no_face_stretches(found, fps: float, min_s: float = NO_FACE_WARN_S) -> list:
 
 def eye_distance_px(person, K) -> float:
     """Distance of the inner eye corners of the neutral face projected by K (face scale, px)."""
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     kp = load_template("full").key_points
     X = person.neutral_mm[[kp["left_eye_inner_corner"], kp["right_eye_inner_corner"]]]

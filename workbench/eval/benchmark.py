@@ -5,7 +5,7 @@ A dataset is a folder of subject folders, each with ``capture/`` (what a rig use
 for one subject. It keeps the two readers apart:
 
 1. **Reconstruction** reads ``capture/`` only (:func:`workbench.io.read_capture`) and runs
-   :func:`workbench.fit.reconstruct.reconstruct` for the method and for the baselines
+   :func:`workbench.pipeline.reconstruct` for the method and for the baselines
    (``template_only``: the undeformed template, fit ``"none"``; ``sift``: SIFT matching in
    place of the method's matcher).
 2. **Evaluation** then reads ``gt/`` through :mod:`workbench.eval.evaluation` and
@@ -42,7 +42,7 @@ import numpy as np
 from workbench.geometry import umeyama
 
 from workbench import _checks
-from workbench.fit.reconstruct import build_config
+from workbench.pipeline import build_config
 from workbench.types import StageError
 
 __all__ = [
@@ -114,7 +114,7 @@ class SubjectOutputs:
     faces           : (m, 3) int64, template connectivity
     points_cam_mm   : (k, 3) float64, sparse points, same frame and unit
     colors_rgb      : (k, 3) uint8, left-image colour of each sparse point
-    params          : dict, the ``params.json`` document (workbench.fit.reconstruct.params_json)
+    params          : dict, the ``params.json`` document (workbench.pipeline.params_json)
     timings_s       : dict, seconds per stage of the reconstruction (and ``texture``)
     textured        : workbench.texture.texturing.TexturedMesh, or None (texture off or failed)
     """
@@ -224,7 +224,7 @@ def run_subject(subject_dir, config: BenchmarkConfig = BenchmarkConfig()) -> Sub
         err = errors["method"]
         return SubjectResult(name, _failed(name, err["stage"], err["error"], {"rig": timings.get("_rig")}), None, {})
     capture, rec_m = recs["method"]
-    from workbench.fit.reconstruct import params_json
+    from workbench.pipeline import params_json
 
     params = params_json(rec_m, capture, build_config(config.matcher, config.fit, config.template))
     rec_timings = dict(rec_m.timings_s)
@@ -259,7 +259,7 @@ def run_subject(subject_dir, config: BenchmarkConfig = BenchmarkConfig()) -> Sub
 def _reconstruct_variants(capture_dir: Path, config: BenchmarkConfig):
     """Read the capture once and reconstruct each variant; StageErrors are kept per variant."""
     from workbench import io
-    from workbench.fit.reconstruct import reconstruct
+    from workbench.pipeline import reconstruct
 
     timings: dict = {}
     t0 = time.perf_counter()

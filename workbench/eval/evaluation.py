@@ -106,7 +106,7 @@ def read_ground_truth(subject_dir: Path) -> GroundTruth:
 # ============================================================================= 2. stereo metrics
 
 
-def _bilinear(img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def bilinear(img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bilinear sample at (u, v) (integer = pixel centre) and the spread of the 4 taps."""
     h, w = img.shape
     u = np.clip(uv[:, 0], 0, w - 1.001)
@@ -140,7 +140,7 @@ def true_right_px(gt: GroundTruth, uv_left_px: np.ndarray, max_depth_step_mm: fl
     valid : (n,) bool
     """
     uv = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    Z, spread = _bilinear(gt.depth_left_mm, uv)
+    Z, spread = bilinear(gt.depth_left_mm, uv)
     p = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(gt.K_left).T  # (n, 3), z = 1
     X_r = (p * Z[:, None]) @ gt.R_right_from_left.T + gt.t_right_from_left_mm
     x = X_r @ gt.K_right.T

@@ -28,7 +28,7 @@ from scipy.optimize import lsq_linear
 from workbench import _checks
 from workbench.fit.alignment import Similarity, horn_similarity
 from workbench.fit.correspondence import Correspondence, CorrespondenceConfig, hungarian_correspondence
-from workbench.fit.template import Template
+from workbench.template import Template
 from workbench.surface.closest import MeshScene
 from workbench.types import StageError
 
@@ -344,7 +344,7 @@ def _solve_spd(M: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def fit_template(template: Template, points_cam: np.ndarray, cam_from_template: Similarity,
                  config: FitConfig = FitConfig(), landmarks_cam: np.ndarray | None = None,
-                 point_weights: np.ndarray | None = None) -> FitResult:
+                 point_weights: np.ndarray | None = None, expression_fields: dict | None = None) -> FitResult:
     """Fit the parametric template to sparse corners.
 
     Parameters
@@ -369,11 +369,12 @@ def fit_template(template: Template, points_cam: np.ndarray, cam_from_template: 
     lower = np.full(p_shape, -1.0)
     expression_names = ()
     if config.expression and config.mode in ("joint", "fine"):
-        from workbench.affect.library import EMOTION_NAMES, load_library
-
-        lib = load_library(template.variant)
-        expression_names = tuple(e for e in EMOTION_NAMES if e != "neutral")
-        E = np.stack([lib.displacement_mm(e) for e in expression_names], axis=2)   # (n, 3, 6)
+        if not expression_fields:
+            raise ValueError("config.expression needs expression_fields: name -> (n, 3) displacement in the "
+                             "template frame, mm (e.g. each emotion of workbench.affect.library.load_library)")
+        expression_names = tuple(expression_fields)
+        E = np.stack([_checks.as_array(expression_fields[e], f"expression_fields[{e!r}]", (template.n_vertices, 3))
+                      for e in expression_names], axis=2)   # (n, 3, k)
         D = np.concatenate([D, E], axis=2)
         lower = np.r_[lower, np.zeros(len(expression_names))]   # an expression is 0..1, never negative
     prior = None

@@ -16,7 +16,7 @@ from workbench.geometry import vertex_adjacency
 from scipy.spatial import cKDTree
 
 from workbench.io import read_obj_mesh
-from workbench.fit.template import REGION_NAMES, Parameter, Template
+from workbench.template import REGION_NAMES, Parameter, Template
 
 CM_TO_MM = 10.0
 FARKAS = "Farkas LG, Anthropometry of the Head and Face, 2nd ed., Raven Press 1994 (adult norms, rounded)"

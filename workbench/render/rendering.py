@@ -143,7 +143,7 @@ class ViewCamera:
     def project(self, points_world_mm: np.ndarray) -> np.ndarray:
         """Project ``(n, 3)`` world points (mm) to ``(n, 2)`` OpenCV pixel coordinates."""
         p = _checks.as_array(points_world_mm, "points_world_mm", (-1, 3))
-        return _project_cam(self.to_cam(p), self.K, self.dist if self.distorted else None)
+        return project_cam(self.to_cam(p), self.K, self.dist if self.distorted else None)
 
     def rays(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """``(k, 3)`` world-frame directions of the rays through pixels ``(u, v)``, each
@@ -171,7 +171,7 @@ class ViewCamera:
         return xn, yn
 
 
-def _project_cam(p_cam: np.ndarray, K: np.ndarray, dist) -> np.ndarray:
+def project_cam(p_cam: np.ndarray, K: np.ndarray, dist) -> np.ndarray:
     """(n, 3) camera-frame points -> (n, 2) pixels (OpenCV; cv2.projectPoints with distortion)."""
     if dist is None or not np.any(dist):
         uvw = p_cam @ K.T
@@ -342,7 +342,7 @@ def visible_surface(vertices, faces, camera: ViewCamera, scene=None) -> SurfaceH
     depth = np.full(H * W, np.inf)
     tri = np.full(H * W, -1, np.int64)
     bary = np.zeros((H * W, 3))
-    box = _projected_box(camera, v[np.unique(f)])
+    box = projected_box(camera, v[np.unique(f)])
     if box is not None:
         x0, y0, x1, y1 = box
         ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
@@ -364,7 +364,7 @@ def surface_depth(vertices, faces, camera: ViewCamera, scene=None) -> np.ndarray
     v, f = _check_mesh(vertices, faces)
     sc = MeshScene(v, f) if scene is None else scene
     depth = np.full((camera.height, camera.width), np.inf)
-    box = _projected_box(camera, v[np.unique(f)])
+    box = projected_box(camera, v[np.unique(f)])
     if box is not None:
         x0, y0, x1, y1 = box
         ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
@@ -374,7 +374,7 @@ def surface_depth(vertices, faces, camera: ViewCamera, scene=None) -> np.ndarray
     return depth
 
 
-def _projected_box(camera: ViewCamera, points_world: np.ndarray, margin_px: float = 1.0):
+def projected_box(camera: ViewCamera, points_world: np.ndarray, margin_px: float = 1.0):
     """Pixel box (x0, y0, x1, y1), inclusive, holding the projection of the points, or None if
     it misses the image; the whole image when a point is at or behind the camera plane."""
     W, H = camera.width, camera.height
@@ -383,13 +383,13 @@ def _projected_box(camera: ViewCamera, points_world: np.ndarray, margin_px: floa
     pc = camera.to_cam(points_world)
     if np.any(pc[:, 2] <= 1e-6 * max(1.0, float(np.abs(pc).max()))):
         return 0, 0, W - 1, H - 1
-    ideal = _project_cam(pc, camera.K, None)
+    ideal = project_cam(pc, camera.K, None)
     if camera.distorted:
         # lens polynomials fold back far outside the field: trust them only near the image
         lo, hi = ideal.min(0), ideal.max(0)
         if lo[0] < -0.1 * W or lo[1] < -0.1 * H or hi[0] > 1.1 * W or hi[1] > 1.1 * H:
             return 0, 0, W - 1, H - 1
-        p = _project_cam(pc, camera.K, camera.dist)
+        p = project_cam(pc, camera.K, camera.dist)
     else:
         p = ideal
     lo = np.floor(p.min(0) - margin_px).astype(np.int64)
@@ -460,7 +460,7 @@ class _MeshShader:
         self.line = None
         if wireframe:
             pc = cam.to_cam(v)
-            ideal = _project_cam(pc, cam.K, None)                         # (n, 2) undistorted pixels
+            ideal = project_cam(pc, cam.K, None)                         # (n, 2) undistorted pixels
             ok = (pc[f, 2] > 0).all(1)                                     # (m,) triangles in front
             self.line = (ideal, ok, np.asarray(line_rgb, float), float(line_width_px))
 
@@ -475,7 +475,7 @@ class _MeshShader:
         drawn = np.flatnonzero(count)
         fu = self.f[drawn]
         uv = self.uvs[fu] * [tw, th]                                     # (d, 3, 2) texels
-        px = _project_cam(self.cam.to_cam(self.v[fu.ravel()]), self.cam.K, None).reshape(-1, 3, 2)
+        px = project_cam(self.cam.to_cam(self.v[fu.ravel()]), self.cam.K, None).reshape(-1, 3, 2)
 
         def area(p):
             return 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
@@ -668,7 +668,7 @@ def _render(
         else:
             colors = _colors01(DEFAULT_MESH_RGB if vertex_colors is None else vertex_colors, len(v), "vertex_colors")
         sh = _MeshShader(vw, f, cam, colors, uv, tex, shading, wireframe, line, line_width_px)
-        box = _projected_box(cam, vw[np.unique(f)])
+        box = projected_box(cam, vw[np.unique(f)])
         if box is not None:
             x0, y0, x1, y1 = box
             ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
@@ -753,7 +753,7 @@ def _draw_points(rgb, depth, cam: ViewCamera, pts_world, colors, size_px: float)
     if not front.any():
         return
     pc, colors = pc[front], colors[front]
-    uv = _project_cam(pc, cam.K, cam.dist if cam.distorted else None)  # (k, 2)
+    uv = project_cam(pc, cam.K, cam.dist if cam.distorted else None)  # (k, 2)
     r = 0.5 * size_px
     reach = int(math.ceil(r + 0.5))
     oy, ox = np.mgrid[-reach:reach + 1, -reach:reach + 1]

@@ -82,34 +82,6 @@ def format_value(value) -> str:
     return str(value)
 
 
-def display_path(path, start) -> str:
-    """How a report names an input file or folder without an absolute path of this machine.
-
-    ``path`` relative to ``start`` (the output folder) when the two share a folder below the
-    filesystem root; else relative to the working directory when ``path`` lies inside it; else
-    its last two names. Forward slashes.
-
-    Examples
-    --------
-    >>> display_path("/data/run/capture", "/data/run/out")
-    '../capture'
-    >>> display_path("/elsewhere/subject_01/capture", "/tmp/out")
-    'subject_01/capture'
-    """
-    p = Path(os.path.abspath(path))
-    s = Path(os.path.abspath(start))
-    try:
-        common = Path(os.path.commonpath([p, s]))
-    except ValueError:          # different drives
-        common = Path(p.anchor)
-    if common != Path(common.anchor):
-        return Path(os.path.relpath(p, s)).as_posix()
-    cwd = Path(os.getcwd())
-    if cwd != Path(cwd.anchor) and (p == cwd or cwd in p.parents):
-        return p.relative_to(cwd).as_posix()
-    return "/".join(p.parts[-2:])
-
-
 def _relative_src(path) -> str:
     p = str(path).replace("\\", "/")
     parts = urllib.parse.urlsplit(p)

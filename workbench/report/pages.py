@@ -86,13 +86,13 @@ def _heat(values: np.ndarray, vmax: float) -> np.ndarray:
 
 
 def capture_label(capture, out_dir, recorded: str | None = None) -> str:
-    """How a page in ``out_dir`` names its capture (:func:`workbench.report.html.display_path`).
+    """How a page in ``out_dir`` names its capture (:func:`workbench.io.display_path`).
 
     ``recorded`` is params.json's ``capture_dir``, relative to the run folder; when the page is
     written in a temporary folder inside the run folder, it tells which folder that is."""
     import os
 
-    from workbench.report.html import display_path
+    from workbench.io import display_path
 
     out_dir = Path(out_dir)
     if recorded and not os.path.isabs(str(recorded)):
@@ -176,7 +176,7 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
     # fig 5: back-projection onto the left photo (its lens model included) + textured 3-D model
     import cv2
 
-    from workbench.stereo.working import _scale_K
+    from workbench.stereo.working import scale_K
 
     w, h = capture.calib.image_size_px
     pw = min(w, 640)                                 # panels at most 640 px wide, the capture's aspect
@@ -184,7 +184,7 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
     # drawn at panel size (K scaled with the pixel-centre convention; the lens model is in
     # normalised coordinates, so it stays): a 40 MP capture rendered at 40 MP took 38 s
     photo = capture.left_rgb if pw == w else cv2.resize(capture.left_rgb, (pw, ph), interpolation=cv2.INTER_AREA)
-    cam = {"K": _scale_K(capture.calib.K_left, pw / w), "width": pw, "height": ph, "dist": capture.calib.dist_left}
+    cam = {"K": scale_K(capture.calib.K_left, pw / w), "width": pw, "height": ph, "dist": capture.calib.dist_left}
     wire = rendering.render_mesh_layers(rec.vertices_cam_mm, t.faces, view="camera", camera=cam,
                                         vertex_colors=_heat(np.zeros(t.n_vertices), 1.0), wireframe=True,
                                         line_rgb=(0.24, 0.9, 1.0))

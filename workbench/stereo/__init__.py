@@ -33,9 +33,9 @@ _EXPORTS = {
     # two_view
     "SparseResult": "two_view",
     "StereoConfig": "two_view",
-    "TwoViewGeometry": "two_view",
+    "TwoViewGeometry": "depth",
     "reconstruct_sparse": "two_view",
-    "triangulate": "two_view",
+    "triangulate": "depth",
     "triangulate_raw": "two_view",
     # working
     "FacePose2D": "working",

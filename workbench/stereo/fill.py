@@ -130,7 +130,7 @@ def fill_points(sparse, config: FillConfig = FillConfig(), matching=None) -> Fil
     from scipy.spatial import cKDTree
 
     from workbench.stereo.matching import MatchingConfig, predict_right, refine_affine
-    from workbench.stereo.two_view import triangulate
+    from workbench.stereo.depth import triangulate
 
     t0 = time.perf_counter()
     matching = matching or MatchingConfig()
@@ -211,10 +211,10 @@ def fill_points(sparse, config: FillConfig = FillConfig(), matching=None) -> Fil
     ref, ncc = refine_affine(gray_l, gray_r, q, start, M, rectified, window_px=matching.affine_window_px)
     good = ncc >= config.min_ncc
     if not rectified and sparse.F is not None:
-        from workbench.stereo.matching import _sampson
+        from workbench.stereo.matching import sampson_error
 
         one = np.ones((len(q), 1))
-        good &= _sampson(sparse.F[None], np.c_[q, one], np.c_[ref, one])[0] <= matching.sampson_px
+        good &= sampson_error(sparse.F[None], np.c_[q, one], np.c_[ref, one])[0] <= matching.sampson_px
     q, ref, ncc = q[good], ref[good], ncc[good]
     X = triangulate(g, q, ref)
     z_r = X @ g.R_right_from_left[2] + g.t_right_from_left[2]

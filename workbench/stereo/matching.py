@@ -610,7 +610,7 @@ def _sampson_sq(F: np.ndarray, xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
     return num * num / np.maximum(den, 1e-300)
 
 
-def _sampson(F: np.ndarray, xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
+def sampson_error(F: np.ndarray, xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
     """Sampson distance (N, n), px, of homogeneous pixel points (n, 3) for F (N, 3, 3)."""
     return np.sqrt(_sampson_sq(F, xl, xr))
 
@@ -640,7 +640,7 @@ def _fundamental_ransac(uv_l, uv_r, cfg) -> tuple[np.ndarray, np.ndarray]:
         Fb = (Tr.T @ Fn[0] @ Tl)
         inl = _sampson_sq(Fb[None], hl, hr)[0] <= th2
     Fb = Fb / np.linalg.norm(Fb)
-    return Fb, _sampson(Fb[None], hl, hr)[0]
+    return Fb, sampson_error(Fb[None], hl, hr)[0]
 
 
 def _smooth(uv_l, uv_r, keep, cfg) -> np.ndarray:

@@ -251,7 +251,7 @@ def _masked_median(values: np.ndarray, mask: np.ndarray) -> float:
     return 0.5 * (lo + hi)
 
 
-def _box(mask: np.ndarray, threshold: float) -> tuple[int, int, int, int]:
+def skin_box(mask: np.ndarray, threshold: float) -> tuple[int, int, int, int]:
     cols = mask.sum(axis=0)  # (w,)
     rows = mask.sum(axis=1)  # (h,)
     uc = np.flatnonzero(cols >= threshold * cols.max())
@@ -359,7 +359,7 @@ def _segment_guided(rgb, r, g, brightness, landmarks_px, region, core, config, m
         hole &= ~dark
     blob |= hole
     n_skin = int(blob.sum())
-    return SkinResult(blob, _box(blob, config.box_threshold), used, model, n_skin / (h * w))
+    return SkinResult(blob, skin_box(blob, config.box_threshold), used, model, n_skin / (h * w))
 
 
 def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
@@ -446,4 +446,4 @@ def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
             f"check the face is lit and in view, or raise segmentation.mahalanobis_max "
             f"(now {config.mahalanobis_max}) or pass a skin model fitted to this camera",
         )
-    return SkinResult(blob, _box(blob, config.box_threshold), used, model, n_skin / (h * w))
+    return SkinResult(blob, skin_box(blob, config.box_threshold), used, model, n_skin / (h * w))

@@ -38,6 +38,8 @@ import numpy as np
 
 from workbench import _checks
 from workbench.stereo.corners import CornersConfig, detect_corners
+from workbench.stereo.depth import (TwoViewGeometry, depth_paper, depth_parallel, pose_from_F, project, refine_pose,
+                                    triangulate, triangulate_linear)
 from workbench.stereo.fill import FillConfig
 from workbench.stereo.matching import MatchingConfig, Verification, local_affines, match_corners, predict_right, refine_affine, verify_matches, warped_ncc
 from workbench.stereo.segmentation import SegmentationConfig, SkinResult, segment_skin
@@ -65,52 +67,6 @@ class StereoConfig:
     min_points: int = 8
     sift_max_features: int = 2000
 
-
-@dataclass(frozen=True, eq=False)
-class TwoViewGeometry:
-    """Cameras of a stereo pair, left-camera frame.
-
-    K_left, K_right    : (3, 3) float64 intrinsics, pixels
-    R_right_from_left  : (3, 3) float64; ``X_right = R X_left + t``
-    t_right_from_left  : (3,) float64; millimetres if ``metric`` else unit norm (unit baseline)
-    rig                : "parallel" or "general"
-    metric             : True when ``t`` is in millimetres (calibrated parallel rig)
-    """
-
-    K_left: np.ndarray
-    K_right: np.ndarray
-    R_right_from_left: np.ndarray
-    t_right_from_left: np.ndarray
-    rig: str
-    metric: bool
-
-    def __post_init__(self):
-        for name in ("K_left", "K_right", "R_right_from_left"):
-            _checks.set_readonly(self, name, (3, 3))
-        _checks.set_readonly(self, "t_right_from_left", (3,))
-        _checks.check_choice(self.rig, "rig", ("parallel", "general"))
-
-    @property
-    def P_left(self) -> np.ndarray:
-        """(3, 4) projection matrix of the left camera, ``K_l [I | 0]``."""
-        return self.K_left @ np.c_[np.eye(3), np.zeros(3)]
-
-    @property
-    def P_right(self) -> np.ndarray:
-        """(3, 4) projection matrix of the right camera, ``K_r [R | t]``."""
-        return self.K_right @ np.c_[self.R_right_from_left, self.t_right_from_left]
-
-    def to_json(self) -> dict:
-        return {
-            "rig": self.rig,
-            "metric": self.metric,
-            "units": "mm" if self.metric else "unit baseline (|t| = 1): scale unknown, fixed by the alignment stage",
-            "K_left": self.K_left.tolist(),
-            "K_right": self.K_right.tolist(),
-            "R_right_from_left": self.R_right_from_left.tolist(),
-            "t_right_from_left": self.t_right_from_left.tolist(),
-            "convention": "X_right = R @ X_left + t",
-        }
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,162 +125,6 @@ class SparseResult:
             _checks.set_readonly(self, name, (n, 2))
         for name in ("match_ncc", "match_score", "epipolar_error_px", "reprojection_error_px"):
             _checks.set_readonly(self, name, (n,))
-
-
-# ----------------------------------------------------------------------------- depth
-
-
-def _depth_parallel(geometry: TwoViewGeometry, uv_l: np.ndarray, uv_r: np.ndarray) -> np.ndarray:
-    K = geometry.K_left
-    B = float(np.linalg.norm(geometry.t_right_from_left))
-    d = uv_l[:, 0] - uv_r[:, 0]  # (n,) disparity, px
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Z = K[0, 0] * B / d
-    v = 0.5 * (uv_l[:, 1] + uv_r[:, 1])
-    X = Z * (uv_l[:, 0] - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0]
-    Y = Z * (v - K[1, 2]) / K[1, 1]
-    return np.c_[X, Y, Z]
-
-
-def _triangulate_linear(P_l: np.ndarray, P_r: np.ndarray, uv_l: np.ndarray, uv_r: np.ndarray) -> np.ndarray:
-    """Linear (DLT) triangulation of all points at once: (n, 3)."""
-    A = np.stack([
-        uv_l[:, 0, None] * P_l[2] - P_l[0],
-        uv_l[:, 1, None] * P_l[2] - P_l[1],
-        uv_r[:, 0, None] * P_r[2] - P_r[0],
-        uv_r[:, 1, None] * P_r[2] - P_r[1],
-    ], axis=1)  # (n, 4, 4)
-    A = A / np.linalg.norm(A, axis=2, keepdims=True)
-    _, _, Vt = np.linalg.svd(A)
-    X = Vt[:, -1]  # (n, 4)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return X[:, :3] / X[:, 3:]
-
-
-def _depth_paper(geometry: TwoViewGeometry, uv_l: np.ndarray, uv_r: np.ndarray) -> np.ndarray:
-    """The paper's closed form (eqs 6-7 as read in the module docstring): (n, 3)."""
-    p_l = np.c_[uv_l, np.ones(len(uv_l))] @ np.linalg.inv(geometry.K_left).T  # (n, 3), z = 1
-    x_r = (np.c_[uv_r, np.ones(len(uv_r))] @ np.linalg.inv(geometry.K_right).T)[:, 0]
-    R, T = geometry.R_right_from_left, geometry.t_right_from_left
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Z = (T[0] - x_r * T[2]) / (x_r * (p_l @ R[2]) - p_l @ R[0])
-    return p_l * Z[:, None]
-
-
-def triangulate(geometry: TwoViewGeometry, uv_left_px: np.ndarray, uv_right_px: np.ndarray) -> np.ndarray:
-    """3-D points of pixel pairs, with the same depth code as :func:`reconstruct_sparse`.
-
-    Parameters
-    ----------
-    geometry : TwoViewGeometry
-        From :attr:`SparseResult.geometry` (or built from a calibration).
-    uv_left_px, uv_right_px : (n, 2) float64
-        Undistorted pixel positions of the same points in the two views.
-
-    Returns
-    -------
-    (n, 3) float64
-        Left-camera frame; mm if ``geometry.metric`` else unit-baseline units. Parallel rigs:
-        ``Z = f B / d``; general rigs: linear triangulation. Zero disparity gives inf.
-
-    Examples
-    --------
-    >>> K = np.array([[1000.0, 0, 320], [0, 1000, 240], [0, 0, 1]])
-    >>> g = TwoViewGeometry(K, K, np.eye(3), np.array([-100.0, 0, 0]), "parallel", True)
-    >>> triangulate(g, np.array([[420.0, 240.0]]), np.array([[270.0, 240.0]])).round(3).tolist()
-    [[66.667, 0.0, 666.667]]
-    """
-    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
-    if geometry.rig == "parallel":
-        return _depth_parallel(geometry, uv_l, uv_r)
-    k = float(np.linalg.norm(geometry.t_right_from_left))  # solve at unit baseline (DLT conditioning)
-    P_r = geometry.K_right @ np.c_[geometry.R_right_from_left, geometry.t_right_from_left / k]
-    return _triangulate_linear(geometry.P_left, P_r, uv_l, uv_r) * k
-
-
-def _project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    x = np.c_[X, np.ones(len(X))] @ P.T
-    return x[:, :2] / x[:, 2:]
-
-
-def _pose_from_F(F: np.ndarray, K_l: np.ndarray, K_r: np.ndarray, uv_l: np.ndarray, uv_r: np.ndarray):
-    """E = K_rᵀ F K_l -> (R, t unit, n in front) of the cheirality-consistent decomposition."""
-    E = K_r.T @ F @ K_l
-    U, _, Vt = np.linalg.svd(E)
-    if np.linalg.det(U) < 0:
-        U = -U
-    if np.linalg.det(Vt) < 0:
-        Vt = -Vt
-    W = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
-    best = None
-    for R in (U @ W @ Vt, U @ W.T @ Vt):
-        for t in (U[:, 2], -U[:, 2]):
-            P_r = K_r @ np.c_[R, t]
-            X = _triangulate_linear(K_l @ np.c_[np.eye(3), np.zeros(3)], P_r, uv_l, uv_r)
-            z_r = X @ R[2] + t[2]
-            n_front = int(np.sum((X[:, 2] > 0) & (z_r > 0)))
-            if best is None or n_front > best[2]:
-                best = (R, t, n_front)
-    return best
-
-
-def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-
-
-def _rotvec_matrix(om: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``om`` (Rodrigues); cheaper than scipy's Rotation
-    inside a least-squares residual."""
-    th = float(np.sqrt(om @ om))
-    if th < 1e-12:
-        return np.eye(3) + _skew(om)
-    K = _skew(om / th)
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
-
-
-def _refine_pose(R: np.ndarray, t: np.ndarray, K_l, K_r, uv_l, uv_r):
-    """Refine (R, unit t) on the inliers by least squares on the Sampson distance (5 DoF).
-
-    ``E = K_rᵀ F K_l`` of an 8-point F is not an exact essential matrix (its two singular
-    values differ); projecting it onto the essential manifold moves the epipolar geometry,
-    so the pose is re-fitted with K known. Returns (R, t, rms Sampson px).
-    """
-    from scipy.optimize import least_squares
-
-    hl = np.c_[uv_l, np.ones(len(uv_l))]
-    hr = np.c_[uv_r, np.ones(len(uv_r))]
-    Kl_inv, Kr_inv = np.linalg.inv(K_l), np.linalg.inv(K_r)
-    # t parametrised by a rotation of the initial t (2 DoF tangent step)
-    t0 = t / np.linalg.norm(t)
-    a = np.cross(t0, [1.0, 0, 0] if abs(t0[0]) < 0.9 else [0, 1.0, 0])
-    a /= np.linalg.norm(a)
-    b = np.cross(t0, a)
-
-    def unpack(x):
-        Rx = _rotvec_matrix(x[:3]) @ R
-        tx = t0 + x[3] * a + x[4] * b
-        return Rx, tx / np.linalg.norm(tx)
-
-    def sampson(xs):  # (k, 5) parameter vectors -> (k, n) signed Sampson distances
-        F = np.stack([Kr_inv.T @ _skew(tx) @ Rx @ Kl_inv for Rx, tx in map(unpack, xs)])  # (k, 3, 3)
-        Fx, Ftx = hl @ F.transpose(0, 2, 1), hr @ F  # (k, n, 3)
-        num = np.sum(hr * Fx, axis=2)
-        return num / np.sqrt(Fx[..., 0] ** 2 + Fx[..., 1] ** 2 + Ftx[..., 0] ** 2 + Ftx[..., 1] ** 2)
-
-    def resid(x):
-        return sampson(x[None])[0]
-
-    def jac(x):
-        # scipy's forward differences ("2-point": the same steps), all five in one batch
-        h = np.sqrt(np.finfo(float).eps) * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
-        dx = (x + h) - x
-        f = sampson(np.vstack([x, x + np.diag(dx)]))  # (6, n)
-        return ((f[1:] - f[0]) / dx[:, None]).T  # (n, 5)
-
-    sol = least_squares(resid, np.zeros(5), jac=jac, loss="huber", f_scale=0.5, method="trf")
-    Rx, tx = unpack(sol.x)
-    return Rx, tx, float(np.sqrt(np.mean(resid(sol.x) ** 2)))
 
 
 # ----------------------------------------------------------------------------- pipeline
@@ -423,7 +223,7 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
     capture : workbench.io.Capture
         Images, calibration (``rig`` "parallel", "calibrated" or "general") and landmarks.
     config : StereoConfig, optional
-    template : workbench.fit.template.Template, optional
+    template : workbench.template.Template, optional
         Its key points give the face scale and oval from the clicks (default: the full template).
 
     Returns
@@ -443,7 +243,7 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
     """
     import cv2
 
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
     from workbench.stereo.working import face_region_mask, make_working_pair
 
     config = config or StereoConfig()
@@ -566,12 +366,12 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
     if rectified:
         geometry = TwoViewGeometry(wp.left.K, wp.right.K, wp.R_right_from_left, wp.t_right_from_left_mm,
                                    "parallel", True)
-        X = _depth_parallel(geometry, uv_lk, uv_rk)
+        X = depth_parallel(geometry, uv_lk, uv_rk)
         reproj = ver.error_px[keep] / 2  # the mean row used for Y is off by half the row residual in each view
     else:
-        R, t, n_front = _pose_from_F(ver.F, wp.left.K, wp.right.K, uv_lk, uv_rk)
+        R, t, n_front = pose_from_F(ver.F, wp.left.K, wp.right.K, uv_lk, uv_rk)
         stats["cheirality_in_front"] = n_front
-        R, t, rms = _refine_pose(R, t, wp.left.K, wp.right.K, uv_lk, uv_rk)
+        R, t, rms = refine_pose(R, t, wp.left.K, wp.right.K, uv_lk, uv_rk)
         stats["pose_refinement_rms_sampson_px"] = rms
         if n_front < 0.5 * len(uv_lk):
             raise StageError("stereo", f"no decomposition of E puts more than {n_front} of {len(uv_lk)} points in "
@@ -580,8 +380,8 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
         unit = TwoViewGeometry(wp.left.K, wp.right.K, R, t, "general", False)
         # triangulate at unit baseline, then scale: the DLT's algebraic error is not scale-invariant
         k = baseline if metric else 1.0
-        X = _triangulate_linear(unit.P_left, unit.P_right, uv_lk, uv_rk) * k
-        X_paper = _depth_paper(unit, uv_lk, uv_rk) * k
+        X = triangulate_linear(unit.P_left, unit.P_right, uv_lk, uv_rk) * k
+        X_paper = depth_paper(unit, uv_lk, uv_rk) * k
         geometry = TwoViewGeometry(wp.left.K, wp.right.K, R, t * k, "general", metric)
         dz = np.abs(X_paper[:, 2] - X[:, 2])
         unit = "mm" if metric else "unit_baseline"
@@ -592,8 +392,8 @@ def reconstruct_sparse(capture, config: StereoConfig | None = None, template=Non
             f"max_abs_dZ_{unit}": float(np.max(dz)),
             "median_rel_dZ": float(np.median(dz / np.abs(X[:, 2]))),
         }
-        e_l = np.linalg.norm(_project(geometry.P_left, X) - uv_lk, axis=1)
-        e_r = np.linalg.norm(_project(geometry.P_right, X) - uv_rk, axis=1)
+        e_l = np.linalg.norm(project(geometry.P_left, X) - uv_lk, axis=1)
+        e_r = np.linalg.norm(project(geometry.P_right, X) - uv_rk, axis=1)
         reproj = np.maximum(e_l, e_r)
     z_r = X @ geometry.R_right_from_left[2] + geometry.t_right_from_left[2]
     good = np.isfinite(X).all(axis=1) & (X[:, 2] > 0) & (z_r > 0) & (reproj <= config.max_reprojection_px)
@@ -642,9 +442,9 @@ class RawSkin:
 
     @functools.cached_property
     def box_px(self) -> tuple[int, int, int, int]:
-        from workbench.stereo.segmentation import _box
+        from workbench.stereo.segmentation import skin_box
 
-        return _box(self.mask, self._box_threshold) if self.mask.any() else (0, 0, 0, 0)
+        return skin_box(self.mask, self._box_threshold) if self.mask.any() else (0, 0, 0, 0)
 
     @property
     def skin_fraction(self) -> float:

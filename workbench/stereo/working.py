@@ -312,7 +312,7 @@ class WorkingPair:
         }
 
 
-def _scale_K(K: np.ndarray, s: float) -> np.ndarray:
+def scale_K(K: np.ndarray, s: float) -> np.ndarray:
     """Intrinsics after scaling the image by ``s`` about the pixel-centre convention:
     ``u' = s (u + 0.5) - 0.5``."""
     S = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
@@ -333,7 +333,7 @@ def _warp(rgb: np.ndarray, K_raw, dist, R_rect, K_work, size_work) -> np.ndarray
         # u' = (u + 0.5) / n - 0.5 (crop to a multiple of n first)
         src = cv2.resize(rgb[: h - h % n, : w - w % n], ((w - w % n) // n, (h - h % n) // n),
                          interpolation=cv2.INTER_AREA)
-        K_src = _scale_K(K_raw, 1.0 / n)
+        K_src = scale_K(K_raw, 1.0 / n)
     if not np.any(dist) and np.allclose(R_rect, np.eye(3)) and np.allclose(K_src, K_work) \
             and src.shape[1] == w_out and src.shape[0] == h_out:
         return np.ascontiguousarray(src)
@@ -422,7 +422,7 @@ def make_working_pair(capture, template, config: WorkingConfig | None = None) ->
         views = []
         for rgb, K0, K_raw, d, Rr in ((capture.left_rgb, K_l0, calib.K_left, calib.dist_left, R_l),
                                       (capture.right_rgb, K_r0, calib.K_right, calib.dist_right, R_r)):
-            Kw = _scale_K(K0, s_eff)
+            Kw = scale_K(K0, s_eff)
             views.append(WorkingView(_warp(rgb, K_raw, d, Rr, Kw, size), Kw, Rr, K_raw, d, (w, h), s_eff, False))
     lm_l = views[0].from_raw(capture.landmarks_left_px)
     lm_r = views[1].from_raw(capture.landmarks_right_px)

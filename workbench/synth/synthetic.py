@@ -419,7 +419,7 @@ def place_template(template, alpha, distance_mm: float = 650.0, yaw_pitch_roll_d
 
     Parameters
     ----------
-    template : workbench.fit.template.Template
+    template : workbench.template.Template
     alpha : (p,) float in [-1, 1], deformation coefficients (``template.deform``)
     distance_mm : float
         Z of the face's bounding-box centre (of the *deformed* vertices) in the left frame.
@@ -430,7 +430,7 @@ def place_template(template, alpha, distance_mm: float = 650.0, yaw_pitch_roll_d
 
     Examples
     --------
-    >>> from workbench.fit.template import load_template
+    >>> from workbench.template import load_template
     >>> t = load_template("full")
     >>> v = place_template(t, np.zeros(len(t.parameters)))
     >>> bool(v[t.key_points["left_eye_inner_corner"], 0] > v[t.key_points["right_eye_inner_corner"], 0])
@@ -1983,7 +1983,7 @@ def conditions_meta(capture: SyntheticCapture, noise_sigma: float = 1.0, image_s
 def _skin_texture(seed: int, size_px: int) -> np.ndarray:
     """The procedural skin texture of the full template (cached: tests render one subject many times)."""
     from workbench.texture.skin_texture import SkinTextureConfig, make_skin_texture
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     tex = make_skin_texture(seed, SkinTextureConfig(size_px=size_px), load_template("full"))
     tex.setflags(write=False)
@@ -2006,7 +2006,7 @@ def build_test_capture(*, rig: str = "parallel", conditions: CaptureConditions =
     the ``gt/meta.json`` document. Every random choice derives from ``seed``.
     """
     from workbench.texture.skin_texture import SkinTextureConfig
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     _checks.check_choice(rig, "rig", RIG_TYPES)
     image_size, focal = scaled_image(image_scale)

@@ -18,6 +18,8 @@ _EXPORTS = {
     "ReceiverModel": "codec",
     "ScriptedSource": "server",
     "ServerLimits": "server",
+    # sender
+    "TrackingSource": "sender",
     "StreamConfig": "codec",
     "StreamDecoder": "codec",
     "StreamEncoder": "codec",

@@ -375,14 +375,14 @@ def receiver_model(template, library) -> ReceiverModel:
 
     Examples
     --------
-    >>> from workbench.fit.template import load_template
+    >>> from workbench.template import load_template
     >>> from workbench.affect.library import load_library
     >>> m = receiver_model(load_template("full"), load_library("full"))
     >>> m.ratios.shape, round(float(m.memberships.sum(1).max()), 9)
     ((6, 468, 3), 1.0)
     """
     from workbench.affect import library as affect
-    from workbench.fit.template import REGION_NAMES
+    from workbench.template import REGION_NAMES
 
     if library.n_vertices != template.n_vertices:
         raise ValueError(f"library has {library.n_vertices} vertices but the {template.variant!r} template "
@@ -1141,7 +1141,7 @@ def _display_assets(model: ReceiverModel):
         "faces": _b64(np.asarray(d.faces, "<u2")), "uvs": _b64(np.asarray(d.uvs, "<f4")),
         "closure_pairs": _b64(np.asarray(d.closure_pairs, "<u2")),
         "closure_spread": _b64(np.asarray(d.closure_spread, "<f8")), "n_spread": len(d.closure_spread),
-        "lip_press_mm": avatar._LIP_PRESS_MM,
+        "lip_press_mm": avatar.LIP_PRESS_MM,
         "offsets": _b64(np.asarray(d.offsets_mm, "<f8")), "follow": _b64(np.asarray(d.follow, "<f8")),
         "jaw": _b64(np.asarray(d.jaw, "<f8")), "jaw_handles": _b64(np.asarray(d.jaw_handles, "<u2")),
         "fold_index": _b64(np.asarray(d.fold_index, "<u2")), "folds": _b64(np.asarray(model.display_folds, "<f8")),

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.fit.template import MESHES_DIR, REGION_NAMES, Template
+from workbench.template import MESHES_DIR, REGION_NAMES, Template
 
 # A few plausible skin tones (linear-ish sRGB, 0..255); a seed picks one unless given.
 SKIN_TONES_RGB = (
@@ -154,7 +154,7 @@ def make_skin_texture(seed: int = 0, config: SkinTextureConfig = SkinTextureConf
     """
     import cv2
 
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     _check_config(config)
     if template is None:

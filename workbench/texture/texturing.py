@@ -176,9 +176,9 @@ class View:
 
     def project(self, points_left: np.ndarray) -> np.ndarray:
         """(k, 3) left-frame points -> (k, 2) raw image pixels (OpenCV, lens distortion included)."""
-        from workbench.render.rendering import _project_cam
+        from workbench.render.rendering import project_cam
 
-        return _project_cam(self.to_cam(np.asarray(points_left, float)), self.K,
+        return project_cam(self.to_cam(np.asarray(points_left, float)), self.K,
                             self.dist if np.any(self.dist) else None)
 
 
@@ -233,7 +233,7 @@ def uv_layout(vertices, faces, template=None) -> UVLayout:
     vertices : (n, 3) float
         Any frame and unit.
     faces : (m, 3) int, 0-based
-    template : workbench.fit.template.Template, optional
+    template : workbench.template.Template, optional
         If given and ``faces`` equals ``template.faces`` (same vertex count), its ``uvs`` are
         used unchanged; otherwise, and when omitted, xatlas makes an atlas.
 
@@ -496,12 +496,12 @@ def _first_hit_depth(scene, cam, used_vertices, need, want_normalised: bool = Fa
     :func:`workbench.render.rendering.surface_depth` at those pixels. With ``want_normalised``
     also the rays' normalised image coordinates ``(xn, yn)`` as two flat (h * w,) float32
     images (0 where not cast), else None."""
-    from workbench.render.rendering import _projected_box
+    from workbench.render.rendering import projected_box
 
     H, W = cam.height, cam.width
     depth = np.full(H * W, np.inf)
     nxy = (np.zeros(H * W, np.float32), np.zeros(H * W, np.float32)) if want_normalised else None
-    box = _projected_box(cam, used_vertices)
+    box = projected_box(cam, used_vertices)
     if box is None:
         return depth.reshape(H, W), nxy
     x0, y0, x1, y1 = box
@@ -1098,7 +1098,7 @@ def texture_reconstruction(rec, capture, config: TextureConfig = TextureConfig()
 
     Parameters
     ----------
-    rec : workbench.fit.reconstruct.Reconstruction
+    rec : workbench.pipeline.Reconstruction
         Uses ``rec.vertices_cam_mm`` (left camera frame) and ``rec.template``.
     capture : workbench.io.Capture
     config : TextureConfig

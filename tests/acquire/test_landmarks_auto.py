@@ -1,4 +1,4 @@
-"""Automatic key points (workbench/fit/landmarks_auto.py), reconstruct --landmarks auto, and the
+"""Automatic key points (workbench/acquire/landmarks_auto.py), reconstruct --landmarks auto, and the
 acquisition set-up examples (pipelines/make_setup_examples.py).
 
 Tests that run MediaPipe skip with the reason when the ``auto`` extra is not installed
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from workbench import io
-from workbench.fit import landmarks_auto as la
+from workbench.acquire import landmarks_auto as la
 from workbench.types import StageError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -181,7 +181,7 @@ def test_reconstruct_pipeline_landmarks_auto(tmp_path):
     v, f = io.read_ply_mesh(out / "face.ply")
     gt = read_ground_truth(subject)
     five = read_gt_five_points(subject)
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     kp = load_template("full").key_points
     e = scan_to_mesh(gt.mesh_vertices_mm, five["nose_tip"], v, f,
@@ -204,7 +204,7 @@ def test_dev_sets_automatic_landmarks_fit_like_clicked():
     clicked points give <= 0.65 mm (measured at e90a61b: clicked 0.39-0.64, automatic 0.42-0.65
     there; the two captures at 0.80 / 0.95 clicked gave 0.86 / 1.09 automatic)."""
     from workbench.eval.evaluation import read_ground_truth
-    from workbench.fit.reconstruct import build_config, reconstruct
+    from workbench.pipeline import build_config, reconstruct
     from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 
     config = build_config()
@@ -238,7 +238,7 @@ def test_setup_examples(tmp_path):
     0.5 mm rigid median with the true calibration (measured 0.17 / 0.18 / 0.38 mm)."""
     from workbench.cli import make_setup_examples as mse
     from workbench.eval.evaluation import read_ground_truth
-    from workbench.fit.reconstruct import build_config, reconstruct
+    from workbench.pipeline import build_config, reconstruct
     from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 
     with pytest.raises(ValueError, match="turn_deg"):

@@ -111,7 +111,7 @@ class AutoLandmarks:
         _checks.set_readonly(self, "refined", (5,), bool)
 
 
-def _mediapipe():
+def mediapipe_module():
     try:
         import mediapipe as mp
         from mediapipe.python.solutions import face_mesh
@@ -123,7 +123,7 @@ def _mediapipe():
 
 def detector_name() -> str:
     """``"mediapipe X face_mesh (468 landmarks)"``; ImportError naming the extra when missing."""
-    mp, _ = _mediapipe()
+    mp, _ = mediapipe_module()
     return f"mediapipe {mp.__version__} face_mesh (468 landmarks)"
 
 
@@ -147,7 +147,7 @@ def detect_face_mesh(rgb: np.ndarray, name: str = "image", min_detection_confide
     img = np.asarray(rgb)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise ValueError(f"rgb must be an (h, w, 3) uint8 image; got {img.shape} {img.dtype}")
-    _, face_mesh = _mediapipe()
+    _, face_mesh = mediapipe_module()
     h, w = img.shape[:2]
     import warnings
 
@@ -166,7 +166,7 @@ def detect_face_mesh(rgb: np.ndarray, name: str = "image", min_detection_confide
 
 
 def _key_indices() -> np.ndarray:
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
 
     kp = load_template("full").key_points
     return np.array([kp[n] for n in KEY_POINT_NAMES], np.int64)
@@ -216,7 +216,7 @@ def detect_key_points(left_rgb: np.ndarray, right_rgb: np.ndarray, calib, config
     import cv2
 
     from workbench import io
-    from workbench.fit.template import load_template
+    from workbench.template import load_template
     from workbench.stereo.working import make_working_pair
 
     config = config or AutoLandmarksConfig()

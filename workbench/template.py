@@ -16,7 +16,7 @@ import numpy as np
 
 from workbench import _checks
 
-MESHES_DIR = Path(__file__).resolve().parents[1] / "meshes"  # package data: workbench/meshes/
+MESHES_DIR = Path(__file__).resolve().parent / "meshes"  # package data: workbench/meshes/
 TEMPLATE_VARIANTS = ("full", "paper")
 
 REGION_NAMES = (

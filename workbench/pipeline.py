@@ -25,7 +25,7 @@ from workbench.fit.deformation import FitConfig, FitResult, fit_template
 from workbench.io import KEY_POINT_NAMES, Capture
 from workbench.stereo.fill import FillPoints, fill_points
 from workbench.stereo.two_view import SparseResult, StereoConfig, reconstruct_sparse, triangulate_raw
-from workbench.fit.template import Template, load_template
+from workbench.template import Template, load_template
 from workbench.types import StageError
 
 
@@ -87,7 +87,7 @@ def read_capture_landmarks(capture_dir, landmarks: str | None = None):
     """(Capture, AutoLandmarks or None): a capture folder with its five key points.
 
     ``landmarks``: "file" (the capture's landmarks.json), "auto" (found in both images,
-    :mod:`workbench.fit.landmarks_auto`; needs ``pip install 'workbench[auto]'``) or None (file
+    :mod:`workbench.acquire.landmarks_auto`; needs ``pip install 'workbench[auto]'``) or None (file
     when the capture has one, else auto). The ImportError of a missing extra names it.
     """
     from workbench import io
@@ -99,7 +99,7 @@ def read_capture_landmarks(capture_dir, landmarks: str | None = None):
         return io.read_capture(capture_dir), None
     if landmarks != "auto":
         raise ValueError(f"landmarks must be one of ['auto', 'file'] or None; got {landmarks!r}")
-    from workbench.fit.landmarks_auto import read_capture_auto
+    from workbench.acquire.landmarks_auto import read_capture_auto
 
     try:
         return read_capture_auto(capture_dir)
@@ -179,8 +179,14 @@ def reconstruct(capture: Capture, config: ReconstructConfig = ReconstructConfig(
     pts_mm = sparse.points_cam * mm_per_unit
     t2 = time.perf_counter()
     weights = np.r_[np.ones(len(pts_mm)), np.full(len(fill_mm), config.stereo.fill.weight)]
+    fields = None
+    if config.fit.expression:
+        from workbench.affect.library import EMOTION_NAMES, load_library
+
+        lib = load_library(template.variant)
+        fields = {e: lib.displacement_mm(e) for e in EMOTION_NAMES if e != "neutral"}
     fit = fit_template(template, np.vstack([pts_mm, fill_mm]), T, config.fit, landmarks_cam=lm_mm,
-                       point_weights=weights)
+                       point_weights=weights, expression_fields=fields)
     if not sparse.metric:
         c, cues = _size_prior_correction(template, fit)
         report["scale_cues_mm_per_unit"] = {k: v * mm_per_unit for k, v in cues.items()}
@@ -229,12 +235,12 @@ def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig
     """The ``params.json`` document of a reconstruction.
 
     ``capture_dir`` names the capture folder relative to ``out_dir`` (the folder params.json goes
-    to; :func:`workbench.report.html.display_path`), so that no absolute path of this machine is
+    to; :func:`workbench.io.display_path`), so that no absolute path of this machine is
     written and a moved pair of folders still resolves; without ``out_dir``, its folder name.
     """
     import dataclasses
 
-    from workbench.report.html import display_path
+    from workbench.io import display_path
 
     fit = rec.fit
     last = fit.history[-1]

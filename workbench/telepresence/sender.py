@@ -1,0 +1,36 @@
+"""The video sender as the live server's frame source: decode -> track -> quantize, one frame per
+call (:class:`workbench.telepresence.server.LiveServer`'s ``source=``)."""
+from __future__ import annotations
+
+from workbench.affect.tracking import Sender
+from workbench.telepresence.codec import quantize
+
+__all__ = ["TrackingSource"]
+
+
+class TrackingSource:
+    """A frame source for the live server (``workbench.telepresence.server``: ``fps``,
+    ``next_frame() -> (values, found, t_read) | None``, ``paces_itself``, ``close()``): decode ->
+    track -> quantize, one frame per call; ``t_read`` (monotonic s) is when the frame was read, so
+    the server measures frame read -> painted. A video is paced by the server at its own frame rate; a camera
+    paces itself (its reads block until the next frame)."""
+
+    def __init__(self, sender: Sender, source, stream_config):
+        self.sender, self.config = sender, stream_config
+        self.paces_itself = isinstance(source, int)
+        self.fps = sender.fps(source)
+        self._frames = sender.frames(source)
+        self.found = self.tracked = 0
+
+    def next_frame(self):
+        try:
+            f = next(self._frames)
+        except StopIteration:
+            return None
+        self.tracked += 1
+        self.found += bool(f.found)
+        v = quantize(self.config, f.weights[None], f.pose_deg[None] if self.config.pose else None)[0]
+        return v, bool(f.found), self.sender.last_read_monotonic
+
+    def close(self) -> None:
+        self._frames.close()
