@@ -17,10 +17,12 @@ All 3-D quantities are millimetres in the OpenCV camera frame (x right, y down, 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -801,3 +803,41 @@ def display_path(path, start) -> str:
     if cwd != Path(cwd.anchor) and (p == cwd or cwd in p.parents):
         return p.relative_to(cwd).as_posix()
     return "/".join(p.parts[-2:])
+
+
+@contextlib.contextmanager
+def staged_output(out, stale=()):
+    """Build a run's files in a fresh folder beside ``out`` and publish them only if the block
+    succeeds: the one way every pipeline writes its output folder.
+
+    On success, an earlier run's files named in ``stale`` (names, or glob patterns such as
+    ``"video_*.webm"``) are removed from ``out`` first (a stale result must not pass for this
+    run's), then every file and folder of the staging folder moves into ``out``. On failure
+    ``out`` is left as it was. The staging folder is removed either way.
+
+    >>> import tempfile, pathlib
+    >>> root = pathlib.Path(tempfile.mkdtemp())
+    >>> with staged_output(root / "run", stale=("old.txt",)) as tmp:
+    ...     _ = (tmp / "new.txt").write_text("x")
+    >>> sorted(p.name for p in (root / "run").iterdir())
+    ['new.txt']
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp."))
+    try:
+        yield tmp
+        out.mkdir(exist_ok=True)
+        for pattern in stale:
+            for old in (out.glob(pattern) if any(c in pattern for c in "*?[") else [out / pattern]):
+                if old.is_dir() and not old.is_symlink():
+                    shutil.rmtree(old)
+                else:
+                    old.unlink(missing_ok=True)
+        for f in sorted(tmp.iterdir()):
+            dst = out / f.name
+            if dst.is_dir() and not dst.is_symlink():
+                shutil.rmtree(dst)
+            os.replace(f, dst)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -59,7 +59,6 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.cli._paths import move_results
 
 
 log = logging.getLogger("workbench")
@@ -343,18 +342,14 @@ def run(rdir: Path, out: Path, avatar_cfg=None, stream_cfg=None, renderer: str =
     """Measure the three levels for reconstruct folder ``rdir`` and write the files into ``out``:
     built in a temporary folder beside it, moved in only when everything succeeded (an earlier
     run's results are removed then)."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp."))
-    try:
+    from workbench import io
+
+    with io.staged_output(out, (*RESULT_FILES, "error.json", "video_vp9_crf*.webm")) as tmp:
         if sender is not None and sender.get("camera") is not None:
             sender = {**sender, "video": record_camera(sender["camera"], sender.get("seconds") or CAMERA_SECONDS,
                                                        tmp / "camera.avi")}
         result = _run(rdir, tmp, avatar_cfg, stream_cfg, renderer, video_crf, latency_s, video_size_px, sender)
         (tmp / "camera.avi").unlink(missing_ok=True)
-        move_results(tmp, out, (*RESULT_FILES, "error.json", *(g.name for g in out.glob("video_vp9_crf*.webm"))))
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return result
 
 

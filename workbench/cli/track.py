@@ -27,15 +27,13 @@ import argparse
 import html
 import logging
 import math
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from workbench.cli._paths import move_results
+from workbench import io
 
 log = logging.getLogger("workbench")
 RESULT_FILES = ("track.json", "track.html", "filmstrip.png")
@@ -227,14 +225,8 @@ def check_result(video: Path, res: dict, eye_px: float) -> list:
 def run(video: Path, rdir: Path, out: Path, calib: Path | None = None, capture: Path | None = None,
         config=None, mapping_path="default") -> dict:
     """Track and write DIR's files (built in a temporary folder beside it, moved in when all succeeded)."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp."))
-    try:
+    with io.staged_output(out, (*RESULT_FILES, "error.json")) as tmp:
         result = _run(Path(video), Path(rdir), tmp, calib, capture, config, mapping_path)
-        move_results(tmp, out, (*RESULT_FILES, "error.json"))
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return result
 
 
