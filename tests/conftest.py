@@ -11,6 +11,16 @@ SHARED = REPO.parent / "shared"
 DEV_DATA = SHARED / "data" / "stereo_dev"
 
 
+def pytest_configure(config):
+    """The derived-data cache (workbench.cache) of a test run lives in the run's temporary
+    folder, not in the user's ~/.cache (subprocesses inherit it)."""
+    import os
+    import tempfile
+
+    if "WORKBENCH_CACHE_DIR" not in os.environ:
+        os.environ["WORKBENCH_CACHE_DIR"] = tempfile.mkdtemp(prefix="workbench-test-cache-")
+
+
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO

@@ -28,6 +28,15 @@ from workbench.stereo.two_view import SparseResult, StereoConfig, reconstruct_sp
 from workbench.template import Template, load_template
 from workbench.types import StageError
 
+# What the stages import inside their functions (so that importing one stage stays light) is loaded
+# with the pipeline, so that a fresh process's first reconstruction times the method, not module
+# loading (which on a machine without byte-code caches includes compiling them).
+import cv2  # noqa: E402,F401
+import scipy.optimize  # noqa: E402,F401
+import scipy.sparse.csgraph  # noqa: E402,F401
+import scipy.spatial  # noqa: E402,F401
+import workbench.stereo.working  # noqa: E402,F401
+
 
 @dataclass(frozen=True)
 class ReconstructConfig:

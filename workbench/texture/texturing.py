@@ -47,6 +47,11 @@ from workbench.geometry import vertex_normals
 from workbench import _checks
 from workbench.types import StageError
 
+# used inside the bake: loaded with this module, so the first bake of a process times the bake
+import scipy.sparse  # noqa: E402,F401
+import workbench.cache  # noqa: E402,F401
+import workbench.render.rendering  # noqa: E402,F401
+
 UV_SOURCES = ("template", "xatlas")
 
 
@@ -452,6 +457,7 @@ class _UVRaster:
 
 _UV_RASTERS: dict = {}                      # key -> _UVRaster, most recently used last
 _UV_RASTER_CACHE_BYTES = 256 * 2 ** 20      # a 512 template layout takes ~6 MB, a 4096 one ~400 MB
+_UV_RASTER_VERSION = 1                      # bump when _raster_sparse changes: the on-disk entries are keyed by it
 
 
 def _uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> _UVRaster:
@@ -470,16 +476,24 @@ def _uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> _UVRaster:
     key = (int(S), h.hexdigest())
     hit = _UV_RASTERS.pop(key, None)
     if hit is None:
-        rows, cols, tk, lam = _raster_sparse(uv * S - 0.5, f, S, S)
-        chart_idx = rows * S + cols
-        order = np.argsort(chart_idx, kind="stable")               # row-major: local gathers, scatters
-        chart_idx, tk, lam = chart_idx[order], tk[order], lam[order]
-        chart = np.zeros((S, S), bool)
-        chart.ravel()[chart_idx] = True
         import scipy.sparse
 
+        from workbench import cache
+
+        disk_key = f"v{_UV_RASTER_VERSION}_{S}_{key[1]}"
+        stored = cache.load("uv_raster", disk_key)            # a fresh process reads it, not rasterises
+        if stored is not None and {"chart_idx", "triangle", "lam"} <= set(stored):
+            chart_idx, tk, lam32 = stored["chart_idx"], stored["triangle"], stored["lam"]
+        else:
+            rows, cols, tk, lam = _raster_sparse(uv * S - 0.5, f, S, S)
+            chart_idx = rows * S + cols
+            order = np.argsort(chart_idx, kind="stable")           # row-major: local gathers, scatters
+            chart_idx, tk, lam32 = chart_idx[order], tk[order], lam[order].astype(np.float32)
+            cache.save("uv_raster", disk_key, {"chart_idx": chart_idx, "triangle": tk, "lam": lam32})
+        chart = np.zeros((S, S), bool)
+        chart.ravel()[chart_idx] = True
         k = len(tk)
-        B = scipy.sparse.csr_matrix((lam.astype(np.float32).ravel(), f[tk].ravel(), np.arange(0, 3 * k + 1, 3)),
+        B = scipy.sparse.csr_matrix((lam32.ravel(), f[tk].ravel(), np.arange(0, 3 * k + 1, 3)),
                                     shape=(k, len(uv)))
         hit = _UVRaster(chart, chart_idx, tk, B)
         for a in (chart, chart_idx, tk, B.data, B.indices, B.indptr):
