@@ -18,7 +18,14 @@ def pytest_configure(config):
     import tempfile
 
     if "WORKBENCH_CACHE_DIR" not in os.environ:
-        os.environ["WORKBENCH_CACHE_DIR"] = tempfile.mkdtemp(prefix="workbench-test-cache-")
+        config._workbench_cache = os.environ["WORKBENCH_CACHE_DIR"] = tempfile.mkdtemp(prefix="workbench-test-cache-")
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    if getattr(config, "_workbench_cache", None):
+        shutil.rmtree(config._workbench_cache, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
