@@ -14,7 +14,7 @@ from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 from workbench.pipeline import build_config, reconstruct
 from workbench.stereo.fill import FillConfig, fill_points
 from workbench.surface.closest import point_to_surface_mm
-from workbench.synth import synthetic
+from workbench.synth import capture as synthetic
 
 HARD = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stereo_hard_dev"
 

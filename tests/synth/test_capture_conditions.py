@@ -37,7 +37,7 @@ import numpy as np
 import pytest
 
 from workbench import io
-from workbench.synth import synthetic
+from workbench.synth import capture as synthetic
 from workbench.eval.evaluation import read_ground_truth
 from workbench.pipeline import build_config, reconstruct
 from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from workbench import io
-from workbench.synth import synthetic as sy
+from workbench.synth import capture as sy
 from workbench.texture.skin_texture import SkinTextureConfig, make_skin_texture
 from workbench.template import load_template
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 
 from workbench import io
-from workbench.synth import synthetic
+from workbench.synth import capture as synthetic
 
 log = logging.getLogger("workbench.make_hard_capture")
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 
 from workbench import io
-from workbench.synth import synthetic
+from workbench.synth import capture as synthetic
 
 DEFAULT_OUT = REPO / "samples" / "sample_capture"
 DEFAULT_SEED = 2

@@ -44,7 +44,7 @@ PIVOT_BEHIND_NOSE_MM = 95.0  # head yaw turns about the neck, roughly this far b
 def _cameras():
     """(left, right, R, t) of the example rig: the toed-in ``calib_dev``-like rig of board_synth."""
     from workbench.synth.board_synth import toed_in_rig
-    from workbench.synth.synthetic import Camera
+    from workbench.synth.capture import Camera
 
     r = toed_in_rig()
     size = r.left.image_size_px
@@ -55,14 +55,14 @@ def _cameras():
 
 def _moved(mesh, R: np.ndarray, t: np.ndarray):
     """The textured mesh moved rigidly: X -> R X + t (left frame, mm)."""
-    from workbench.synth.synthetic import SubjectMesh
+    from workbench.synth.capture import SubjectMesh
 
     return SubjectMesh(mesh.vertices_left_mm @ R.T + t, mesh.faces, mesh.uvs, mesh.texture_rgb)
 
 
 def _subject(seed: int, centre_x_mm: float):
     """The seed's subject (mesh, scene, meta), its face centre moved to x = centre_x_mm."""
-    from workbench.synth.synthetic import build_test_capture
+    from workbench.synth.capture import build_test_capture
 
     base, meta = build_test_capture(rig="parallel", seed=seed, supersampling=1, click_noise_px=0.0)
     c = np.asarray(meta["face_centre_left"], float)
@@ -76,7 +76,7 @@ def _subject(seed: int, centre_x_mm: float):
 
 
 def _write(out: Path, capture, meta: dict, setup: dict, board_views, calib_note: str) -> None:
-    from workbench.synth.synthetic import write_capture_folder
+    from workbench.synth.capture import write_capture_folder
 
     meta = {**meta, "name": out.name, "generator": "pipelines/make_setup_examples.py", "setup": setup,
             "click_noise_px": capture.click_noise_px, "hard_conditions": [], "hard_details": {},
@@ -100,7 +100,7 @@ def _head_turn_capture(mesh, scene, camera, turn_deg: float, key_vertices, confi
     written to the ground truth (gt/extrinsics.json); capture/calib.json says only "general".
     """
     from workbench.io import KEY_POINT_NAMES
-    from workbench.synth.synthetic import (Camera, StereoRig, SyntheticCapture, bilinear_depth,
+    from workbench.synth.capture import (Camera, StereoRig, SyntheticCapture, bilinear_depth,
                                      head_frame_from_key_points, render_view)
 
     kv = np.array([key_vertices[n] for n in KEY_POINT_NAMES], np.int64)
@@ -130,7 +130,7 @@ def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, t
     """Write the three example folders under ``out_dir``; returns their paths."""
     from workbench.synth.board_synth import SyntheticRig, render_rig_views
     from workbench.acquire.calibration import BoardSpec
-    from workbench.synth.synthetic import Camera, RenderConfig, StereoRig, render_capture
+    from workbench.synth.capture import Camera, RenderConfig, StereoRig, render_capture
     from workbench.template import load_template
 
     if not 20.0 <= slide_mm <= 300.0:
