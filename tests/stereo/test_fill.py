@@ -14,13 +14,14 @@ from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
 from workbench.pipeline import build_config, reconstruct
 from workbench.stereo.fill import FillConfig, fill_points
 from workbench.surface.closest import point_to_surface_mm
-from workbench.synth import capture as synthetic
+from workbench.synth.capture import make_test_capture
+from workbench.synth.conditions import conditions_preset
 
 HARD = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stereo_hard_dev"
 
 
 def _capture(tmp_path, preset="none", rig="parallel"):
-    d = synthetic.make_test_capture(tmp_path / "cap", rig=rig, conditions=synthetic.conditions_preset(preset), seed=0)
+    d = make_test_capture(tmp_path / "cap", rig=rig, conditions=conditions_preset(preset), seed=0)
     return d, io.read_capture(d / "capture")
 
 

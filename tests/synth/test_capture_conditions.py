@@ -37,7 +37,8 @@ import numpy as np
 import pytest
 
 from workbench import io
-from workbench.synth import capture as synthetic
+from workbench.synth.capture import make_test_capture
+from workbench.synth.conditions import conditions_preset
 from workbench.eval.evaluation import read_ground_truth
 from workbench.pipeline import build_config, reconstruct
 from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
@@ -61,10 +62,10 @@ CASES = [  # preset, rig, image scale, head yaw (None: the usual small one)
 
 
 def _run(tmp_path, preset, rig, scale, yaw, seed=0):
-    c = synthetic.conditions_preset(preset)
+    c = conditions_preset(preset)
     if yaw is not None:
         c = dataclasses.replace(c, head_yaw_deg=yaw)
-    d = synthetic.make_test_capture(tmp_path / "cap", rig=rig, conditions=c, seed=seed, image_scale=scale)
+    d = make_test_capture(tmp_path / "cap", rig=rig, conditions=c, seed=seed, image_scale=scale)
     cap = io.read_capture(d / "capture")
     rec = reconstruct(cap, build_config())
     gt, five = read_ground_truth(d), read_gt_five_points(d)
@@ -109,7 +110,7 @@ def test_general_rig_with_known_baseline_is_metric(tmp_path):
     """baseline_mm in a general rig's calib.json makes the result metric with no size prior."""
     import json
 
-    d = synthetic.make_test_capture(tmp_path / "cap", rig="general", seed=0)
+    d = make_test_capture(tmp_path / "cap", rig="general", seed=0)
     calib = json.loads((d / "capture" / "calib.json").read_text())
     calib["baseline_mm"] = json.loads((d / "gt" / "extrinsics.json").read_text())["baseline_mm"]
     (d / "capture" / "calib.json").write_text(json.dumps(calib))

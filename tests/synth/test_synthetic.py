@@ -1,4 +1,5 @@
-"""Tests of workbench/synth/synthetic.py, workbench/texture/skin_texture.py and pipelines/make_sample.py."""
+"""Tests of the face captures of workbench/synth/ (rig, scene, conditions, placement, raycast, capture),
+workbench/texture/skin_texture.py and pipelines/make_sample.py."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,7 +13,8 @@ import numpy as np
 import pytest
 
 from workbench import io
-from workbench.synth import capture as sy
+from workbench import synth as sy
+from workbench.synth.maths import rot_y
 from workbench.texture.skin_texture import SkinTextureConfig, make_skin_texture
 from workbench.template import load_template
 
@@ -367,7 +369,7 @@ def test_camera_distortion_is_opencvs():
     rng = np.random.default_rng(2)
     d = np.array([-0.12, 0.04, 0.0015, -0.001, 0.01])
     K = sy.intrinsics(1000.0)
-    cam = sy.Camera(K, sy._rot_y(5.0), np.array([-60.0, 2.0, 3.0]), dist_coeffs=d)
+    cam = sy.Camera(K, rot_y(5.0), np.array([-60.0, 2.0, 3.0]), dist_coeffs=d)
     pts = rng.uniform([-150, -120, 500], [150, 120, 900], (200, 3))
     rvec, _ = cv2.Rodrigues(cam.R_cam_from_left)
     ref, _ = cv2.projectPoints(pts, rvec, cam.t_cam_from_left_mm, K, d)

@@ -85,7 +85,7 @@ def test_occluded_texels_not_sampled_and_filled():
 
 @pytest.mark.slow
 def test_template_bake_matches_synthetic_render(template):
-    synthetic = pytest.importorskip("workbench.synth.capture")
+    synthetic = pytest.importorskip("workbench.synth")
     S = 256
     tex = np.clip(np.rint(pattern(texel_uvs(S))), 0, 255).astype(np.uint8)
     vl = synthetic.place_template(template, np.zeros(len(template.parameters)), distance_mm=600.0)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 
 from workbench import io
-from workbench.synth import capture as synthetic
+from workbench import synth
 
 log = logging.getLogger("workbench.make_hard_capture")
 
@@ -48,18 +48,18 @@ def main(argv=None) -> int:
     names = [n.strip() for n in args.conditions.split(",") if n.strip()]
     high_res = "high_resolution" in names
     try:
-        conditions = synthetic.conditions_preset(*[n for n in names if n != "high_resolution"])
+        conditions = synth.conditions_preset(*[n for n in names if n != "high_resolution"])
         if args.yaw is not None:
             conditions = dataclasses.replace(conditions, head_yaw_deg=args.yaw)
     except ValueError as exc:
         ap.error(str(exc))
     scale = args.scale if args.scale is not None else (2.0 if high_res else 1.0)
     t0 = time.perf_counter()
-    capture, meta = synthetic.build_test_capture(rig=args.rig, conditions=conditions, seed=args.seed,
-                                                 image_scale=scale, supersampling=args.supersampling,
-                                                 click_noise_px=args.click_noise_px, name=args.out.name,
-                                                 generator="pipelines/make_hard_capture.py (workbench.synth.synthetic)")
-    synthetic.write_capture_folder(args.out, capture, meta)
+    capture, meta = synth.build_test_capture(rig=args.rig, conditions=conditions, seed=args.seed,
+                                             image_scale=scale, supersampling=args.supersampling,
+                                             click_noise_px=args.click_noise_px, name=args.out.name,
+                                             generator="pipelines/make_hard_capture.py (workbench.synth.synthetic)")
+    synth.write_capture_folder(args.out, capture, meta)
     log.info("wrote %s (%s rig, seed %d, %dx%d, conditions %s) in %.2f s", args.out, args.rig, args.seed,
              *capture.rig.left.image_size_px, meta["hard_conditions"] or "none", time.perf_counter() - t0)
     return 0

@@ -24,7 +24,7 @@ from pathlib import Path
 
 
 from workbench import io
-from workbench.synth import capture as synthetic
+from workbench.synth import capture as synth_capture
 
 DEFAULT_OUT = REPO / "samples" / "sample_capture"
 DEFAULT_SEED = 2
@@ -34,14 +34,14 @@ log = logging.getLogger("workbench.make_sample")
 def build_capture(seed: int = DEFAULT_SEED, rig_type: str = "parallel", supersampling: int = 3,
                   click_noise_px: float = 1.0, name: str = "sample_capture"):
     """Draw a subject and a rig from ``seed`` and render them -> (SyntheticCapture, meta dict)."""
-    return synthetic.build_test_capture(rig=rig_type, seed=seed, supersampling=supersampling,
-                                        click_noise_px=click_noise_px, name=name,
-                                        generator="pipelines/make_sample.py (workbench.synth.synthetic)")
+    return synth_capture.build_test_capture(rig=rig_type, seed=seed, supersampling=supersampling,
+                                            click_noise_px=click_noise_px, name=name,
+                                            generator="pipelines/make_sample.py (workbench.synth.synthetic)")
 
 
 def write_capture_folder(out_dir: Path, capture, meta: dict) -> None:
     """Write ``out_dir/capture`` and ``out_dir/gt`` in the dev-set format through workbench.io."""
-    synthetic.write_capture_folder(out_dir, capture, meta)
+    synth_capture.write_capture_folder(out_dir, capture, meta)
 
 
 def main(argv=None) -> int:

@@ -2,7 +2,7 @@
 
     python pipelines/make_setup_examples.py OUT_DIR [--seed 7] [--views 15] [--slide-mm 80] [--turn-deg 15]
 
-One subject (drawn from ``--seed`` as :func:`workbench.synth.synthetic.build_test_capture` draws it)
+One subject (drawn from ``--seed`` as :func:`workbench.synth.capture.build_test_capture` draws it)
 is captured three ways, each in its own folder in the dev-set format (``capture/`` what a user
 has, ``gt/`` the exact ground truth) with the calibration-board images its camera(s) would take:
 
@@ -44,7 +44,7 @@ PIVOT_BEHIND_NOSE_MM = 95.0  # head yaw turns about the neck, roughly this far b
 def _cameras():
     """(left, right, R, t) of the example rig: the toed-in ``calib_dev``-like rig of board_synth."""
     from workbench.synth.board_synth import toed_in_rig
-    from workbench.synth.capture import Camera
+    from workbench.synth.rig import Camera
 
     r = toed_in_rig()
     size = r.left.image_size_px
@@ -55,7 +55,7 @@ def _cameras():
 
 def _moved(mesh, R: np.ndarray, t: np.ndarray):
     """The textured mesh moved rigidly: X -> R X + t (left frame, mm)."""
-    from workbench.synth.capture import SubjectMesh
+    from workbench.synth.scene import SubjectMesh
 
     return SubjectMesh(mesh.vertices_left_mm @ R.T + t, mesh.faces, mesh.uvs, mesh.texture_rgb)
 
@@ -100,8 +100,11 @@ def _head_turn_capture(mesh, scene, camera, turn_deg: float, key_vertices, confi
     written to the ground truth (gt/extrinsics.json); capture/calib.json says only "general".
     """
     from workbench.io import KEY_POINT_NAMES
-    from workbench.synth.capture import (Camera, StereoRig, SyntheticCapture, bilinear_depth,
-                                     head_frame_from_key_points, render_view)
+    from workbench.synth.capture import SyntheticCapture
+    from workbench.synth.maths import bilinear_depth
+    from workbench.synth.placement import head_frame_from_key_points
+    from workbench.synth.raycast import render_view
+    from workbench.synth.rig import Camera, StereoRig
 
     kv = np.array([key_vertices[n] for n in KEY_POINT_NAMES], np.int64)
     frame = head_frame_from_key_points(mesh.vertices_left_mm, kv)
@@ -130,7 +133,9 @@ def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, t
     """Write the three example folders under ``out_dir``; returns their paths."""
     from workbench.synth.board_synth import SyntheticRig, render_rig_views
     from workbench.acquire.calibration import BoardSpec
-    from workbench.synth.capture import Camera, RenderConfig, StereoRig, render_capture
+    from workbench.synth.capture import render_capture
+    from workbench.synth.raycast import RenderConfig
+    from workbench.synth.rig import Camera, StereoRig
     from workbench.template import load_template
 
     if not 20.0 <= slide_mm <= 300.0:

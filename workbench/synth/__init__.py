@@ -1,5 +1,12 @@
 """Synthetic captures for tests and demos: rendered faces and calibration boards.
 
+A face capture is built from ``rig`` (the two cameras), ``scene`` (the textured face, the wall and
+the render-only objects, with ``textures`` for their procedural albedo), ``conditions`` (clutter,
+lens and camera effects of real captures), ``placement`` (where the face and the condition objects
+go), ``raycast`` (the renderer) and ``capture`` (both views, the key points, test captures written
+in the dev-set format); ``maths`` holds their small shared maths. ``board_synth`` renders
+calibration boards.
+
 Public names are imported lazily from their modules (``import workbench.synth`` stays cheap).
 """
 from __future__ import annotations
@@ -16,36 +23,45 @@ _EXPORTS = {
     "render_board": "board_synth",
     "render_rig_views": "board_synth",
     "toed_in_rig": "board_synth",
+    # rig
+    "Camera": "rig",
+    "StereoRig": "rig",
+    "draw_general_rig": "rig",
+    "intrinsics": "rig",
+    "make_general_rig": "rig",
+    "make_parallel_rig": "rig",
+    "scaled_image": "rig",
+    # scene
+    "Ellipsoid": "scene",
+    "LABELS": "scene",
+    "NeckCylinder": "scene",
+    "Panel": "scene",
+    "Scene": "scene",
+    "SubjectMesh": "scene",
+    # conditions
+    "CaptureConditions": "conditions",
+    "PRESETS": "conditions",
+    "ViewConditions": "conditions",
+    "conditions_preset": "conditions",
+    # placement
+    "Placement": "placement",
+    "head_frame_from_key_points": "placement",
+    "place_condition_objects": "placement",
+    "place_template": "placement",
+    "template_placement": "placement",
+    # raycast
+    "RenderConfig": "raycast",
+    "RenderedView": "raycast",
+    "render_view": "raycast",
+    "visible_from": "raycast",
+    # maths
+    "bilinear_depth": "maths",
     # capture
-    "Camera": "capture",
-    "CaptureConditions": "capture",
-    "Ellipsoid": "capture",
-    "NeckCylinder": "capture",
-    "Panel": "capture",
-    "Placement": "capture",
-    "RenderConfig": "capture",
-    "RenderedView": "capture",
-    "Scene": "capture",
-    "StereoRig": "capture",
     "SyntheticCapture": "capture",
-    "SubjectMesh": "capture",
-    "ViewConditions": "capture",
-    "bilinear_depth": "capture",
     "build_test_capture": "capture",
     "conditions_meta": "capture",
-    "conditions_preset": "capture",
-    "draw_general_rig": "capture",
-    "head_frame_from_key_points": "capture",
-    "intrinsics": "capture",
-    "make_general_rig": "capture",
-    "make_parallel_rig": "capture",
     "make_test_capture": "capture",
-    "place_condition_objects": "capture",
-    "place_template": "capture",
     "render_capture": "capture",
-    "render_view": "capture",
-    "scaled_image": "capture",
-    "template_placement": "capture",
     "write_capture_folder": "capture",
 }
 __all__ = sorted(_EXPORTS)

@@ -1,6 +1,6 @@
 """A seeded procedural skin texture painted in the face template's UV space.
 
-The texture is what :mod:`workbench.synth.synthetic` glues onto the template to render stereo pairs
+The texture is what :mod:`workbench.synth.capture` glues onto the template to render stereo pairs
 of the project's own. It is not meant to be beautiful, only plausible at 640x480 and rich in
 corner-like detail: skin tone with low-frequency blotches, fine pores and freckles (so a
 Harris detector finds several hundred corners on the face), brows made of hair strokes, red

@@ -1,0 +1,313 @@
+"""The cameras of a synthetic stereo pair: pinhole K with OpenCV lens distortion, placed relative to the left camera.
+
+Conventions (those of the dev sets, ``docs/FORMATS.md`` where present):
+
+- pixels: integer (u, v) is a pixel centre; a point of a camera's frame appears at
+  ``cv2.projectPoints(X, 0, 0, K, dist)`` (pinhole ``u = fx X / Z + cx`` when dist = 0);
+- frames: OpenCV camera frame (x right, y down, z forward), mm; the left camera is the world frame;
+- extrinsics: ``X_right = R X_left + t``; right camera centre ``C = -R^T t``;
+- ``F`` satisfies ``x_right^T F x_left = 0`` for homogeneous *undistorted* pixels,
+  F = K_r^-T [t]x R K_l^-1 scaled to unit Frobenius norm; ``P = K [R | t]`` is pinhole too.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench import _checks
+from workbench.io import RIG_TYPES, Calibration
+from workbench.synth.maths import rot_y, skew
+
+PIXEL_CONVENTION = "integer (u, v) is a pixel centre; u right (column), v down (row)"
+EXTRINSICS_CONVENTION = "X_right = R @ X_left + t (OpenCV stereoCalibrate convention)"
+SIDES = ("left", "right")
+
+
+def _check_image_size(image_size_px) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in image_size_px)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"image_size_px must be (width, height) integers; got {image_size_px!r}") from exc
+    if w <= 0 or h <= 0 or (w, h) != tuple(image_size_px):
+        raise ValueError(f"image_size_px must be (width, height) positive integers; got {image_size_px!r}")
+    return w, h
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A camera placed relative to the left camera: pinhole K plus OpenCV lens distortion.
+
+    K                    : (3, 3) float64, pixels
+    R_cam_from_left      : (3, 3) float64; ``X_cam = R X_left + t``
+    t_cam_from_left_mm   : (3,) float64, mm
+    image_size_px        : (width, height)
+    dist_coeffs          : (5,) float64, OpenCV [k1, k2, p1, p2, k3]; zeros = pinhole
+    """
+
+    K: np.ndarray
+    R_cam_from_left: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t_cam_from_left_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    image_size_px: tuple[int, int] = (640, 480)
+    dist_coeffs: np.ndarray = field(default_factory=lambda: np.zeros(5))
+
+    def __post_init__(self):
+        _checks.set_readonly(self, "K", (3, 3))
+        _checks.set_readonly(self, "R_cam_from_left", (3, 3))
+        _checks.set_readonly(self, "t_cam_from_left_mm", (3,))
+        _checks.set_readonly(self, "dist_coeffs", (5,))
+        if self.has_distortion and self.K[0, 1] != 0:
+            raise ValueError(f"a distorted camera must have zero skew (OpenCV's model has none); got K[0, 1] = "
+                             f"{self.K[0, 1]}")
+        object.__setattr__(self, "image_size_px", _check_image_size(self.image_size_px))
+        R = self.R_cam_from_left
+        if np.abs(R @ R.T - np.eye(3)).max() > 1e-9 or np.linalg.det(R) < 0:
+            raise ValueError(f"R_cam_from_left must be a rotation matrix; got {R.tolist()}")
+        K = self.K
+        if K[0, 0] <= 0 or K[1, 1] <= 0 or np.abs(K[2] - [0, 0, 1]).max() > 1e-12 or K[1, 0] != 0:
+            raise ValueError(f"K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0; got {K.tolist()}")
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist_coeffs))
+
+    @property
+    def P(self) -> np.ndarray:
+        """(3, 4) pinhole projection matrix K [R | t] of left-frame points (undistorted pixels)."""
+        return self.K @ np.hstack([self.R_cam_from_left, self.t_cam_from_left_mm[:, None]])
+
+    @property
+    def centre_left_mm(self) -> np.ndarray:
+        """(3,) camera centre in the left frame, mm (``-R^T t``)."""
+        return -self.R_cam_from_left.T @ self.t_cam_from_left_mm
+
+    def to_cam(self, points_left_mm: np.ndarray) -> np.ndarray:
+        """(n, 3) left-frame mm -> (n, 3) this camera's frame, mm."""
+        p = _checks.as_array(points_left_mm, "points_left_mm", (-1, 3))
+        return p @ self.R_cam_from_left.T + self.t_cam_from_left_mm
+
+    def project(self, points_left_mm: np.ndarray) -> np.ndarray:
+        """(n, 3) left-frame mm -> (n, 2) raw pixels (u, v): ``cv2.projectPoints`` in closed form.
+
+        Examples
+        --------
+        >>> cam = Camera(np.array([[1000.0, 0, 320], [0, 1000, 240], [0, 0, 1]]))
+        >>> cam.project(np.array([[65.0, -13.0, 650.0]])).round(6).tolist()
+        [[420.0, 220.0]]
+        """
+        if not self.has_distortion:
+            x = self.to_cam(points_left_mm) @ self.K.T  # (n, 3)
+            return x[:, :2] / x[:, 2:3]
+        p = self.to_cam(points_left_mm)
+        xd, yd = _distort(p[:, 0] / p[:, 2], p[:, 1] / p[:, 2], self.dist_coeffs)
+        K = self.K
+        return np.stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]], 1)
+
+    def normalized_rays(self, uv_px: np.ndarray) -> np.ndarray:
+        """(n, 2) raw pixels -> (n, 2) undistorted normalized coordinates (x, y): ray (x, y, 1).
+
+        Under distortion this is ``cv2.undistortPoints`` iterated to convergence (the default
+        5 iterations leave ~1e-7 px); re-projecting gives the pixel back to ~1e-12 px.
+        """
+        uv = np.asarray(uv_px, np.float64).reshape(-1, 2)
+        K = self.K
+        if not self.has_distortion:
+            y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+            return np.stack([(uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0], y], 1)
+        import cv2
+
+        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, self.dist_coeffs, criteria=_UNDISTORT_CRITERIA)
+        return xy.reshape(-1, 2)
+
+    def undistort_px(self, uv_px: np.ndarray) -> np.ndarray:
+        """(n, 2) raw pixels -> (n, 2) pinhole pixels (``cv2.undistortPoints(uv, K, dist, P=K)``)."""
+        xy = self.normalized_rays(uv_px)
+        K = self.K
+        return np.stack([K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2], K[1, 1] * xy[:, 1] + K[1, 2]], 1)
+
+    def with_distortion(self, dist_coeffs) -> "Camera":
+        """This camera with other lens distortion coefficients (5,)."""
+        return Camera(self.K, self.R_cam_from_left, self.t_cam_from_left_mm, self.image_size_px,
+                      np.asarray(dist_coeffs, np.float64))
+
+
+_UNDISTORT_CRITERIA = (3, 100, 1e-13)  # cv2.TERM_CRITERIA_COUNT | EPS, iterations, px
+
+
+def _distort(x: np.ndarray, y: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's [k1, k2, p1, p2, k3] model on normalized coordinates (x, y) -> (x_d, y_d)."""
+    k1, k2, p1, p2, k3 = d
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    return (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+
+
+@dataclass(frozen=True, eq=False)
+class StereoRig:
+    """Two cameras; the left one defines the world frame (R = I, t = 0)."""
+
+    rig: str
+    left: Camera
+    right: Camera
+
+    def __post_init__(self):
+        _checks.check_choice(self.rig, "rig", RIG_TYPES)
+        if np.abs(self.left.R_cam_from_left - np.eye(3)).max() > 0 or np.any(self.left.t_cam_from_left_mm):
+            raise ValueError("left camera must have R_cam_from_left = I and t_cam_from_left_mm = 0 (it is the world frame)")
+        if self.left.image_size_px != self.right.image_size_px:
+            raise ValueError(f"both cameras must have one image size; got {self.left.image_size_px} and "
+                             f"{self.right.image_size_px}")
+        if self.rig == "parallel":
+            R, t = self.right.R_cam_from_left, self.right.t_cam_from_left_mm
+            if (np.abs(R - np.eye(3)).max() > 1e-12 or t[1] != 0 or t[2] != 0 or t[0] >= 0
+                    or np.abs(self.left.K - self.right.K).max() > 0):
+                raise ValueError(f"a 'parallel' rig needs R = I, t = (-B, 0, 0) with B > 0 and equal K; got "
+                                 f"R={R.tolist()}, t={t.tolist()}")
+
+    @property
+    def R(self) -> np.ndarray:
+        return self.right.R_cam_from_left
+
+    @property
+    def t_mm(self) -> np.ndarray:
+        return self.right.t_cam_from_left_mm
+
+    @property
+    def baseline_mm(self) -> float:
+        return float(np.linalg.norm(self.right.centre_left_mm))
+
+    @property
+    def F(self) -> np.ndarray:
+        """(3, 3) fundamental matrix, ``x_r^T F x_l = 0``, unit Frobenius norm."""
+        F = np.linalg.inv(self.right.K).T @ skew(self.t_mm) @ self.R @ np.linalg.inv(self.left.K)
+        return F / np.linalg.norm(F)
+
+    def calibration(self) -> Calibration:
+        """The :class:`workbench.io.Calibration` a user of this rig has (R, t unless the rig is general)."""
+        dl, dr = self.left.dist_coeffs, self.right.dist_coeffs
+        if self.rig in ("parallel", "calibrated"):
+            return Calibration(self.left.image_size_px, self.left.K, self.right.K, dl, dr, self.rig,
+                               self.R, self.t_mm, self.baseline_mm)
+        return Calibration(self.left.image_size_px, self.left.K, self.right.K, dl, dr, "general")
+
+    def with_distortion(self, dist_left, dist_right) -> "StereoRig":
+        """This rig with other lens distortion coefficients (5,) per camera (R, t, K unchanged)."""
+        return StereoRig(self.rig, self.left.with_distortion(dist_left), self.right.with_distortion(dist_right))
+
+    def camera(self, side: str) -> Camera:
+        return {"left": self.left, "right": self.right}[_checks.check_choice(side, "side", SIDES)]
+
+    def extrinsics_json(self) -> dict:
+        """The ``gt/extrinsics.json`` document."""
+        return {
+            "R": self.R.tolist(),
+            "t": self.t_mm.tolist(),
+            "baseline_mm": self.baseline_mm,
+            "right_camera_centre_in_left_frame": self.right.centre_left_mm.tolist(),
+            "P_left": self.left.P.tolist(),
+            "P_right": self.right.P.tolist(),
+            "F": self.F.tolist(),
+            "extrinsics_convention": EXTRINSICS_CONVENTION,
+        }
+
+
+def intrinsics(focal_px: float = 1000.0, image_size_px=(640, 480), principal_offset_px=(0.0, 0.0)) -> np.ndarray:
+    """(3, 3) K with square pixels and the principal point at the image centre plus an offset.
+
+    The image centre of a w x h image is ((w - 1) / 2, (h - 1) / 2) under the pixel-centre
+    convention; the dev set uses (w / 2, h / 2) = (320, 240), and so do we (it is only an offset).
+    """
+    w, h = _check_image_size(image_size_px)
+    if not focal_px > 0:
+        raise ValueError(f"focal_px must be > 0; got {focal_px}")
+    return np.array([[focal_px, 0.0, w / 2 + principal_offset_px[0]],
+                     [0.0, focal_px, h / 2 + principal_offset_px[1]],
+                     [0.0, 0.0, 1.0]])
+
+
+def make_parallel_rig(baseline_mm: float = 95.0, focal_px: float = 1000.0, image_size_px=(640, 480)) -> StereoRig:
+    """A rectified rig: R = I, t = (-baseline, 0, 0) mm, equal K.
+
+    Examples
+    --------
+    >>> rig = make_parallel_rig(100.0)
+    >>> rig.right.t_cam_from_left_mm.tolist(), rig.baseline_mm
+    ([-100.0, 0.0, 0.0], 100.0)
+    """
+    if not baseline_mm > 0:
+        raise ValueError(f"baseline_mm must be > 0; got {baseline_mm}")
+    K = intrinsics(focal_px, image_size_px)
+    return StereoRig("parallel", Camera(K, image_size_px=image_size_px),
+                     Camera(K, np.eye(3), np.array([-float(baseline_mm), 0.0, 0.0]), image_size_px))
+
+
+def make_general_rig(face_centre_left_mm, yaw_deg: float = 15.0, extra_translation_mm=(0.0, 0.0, 0.0),
+                     focal_px: float = 1000.0, image_size_px=(640, 480), right_focal_scale: float = 1.0,
+                     right_principal_offset_px=(0.0, 0.0)) -> StereoRig:
+    """A general rig: the right camera swung along an arc around the face and turned towards it.
+
+    The right camera is the left camera rotated by ``yaw_deg`` about the vertical axis through
+    ``face_centre_left_mm`` (so it moves to the +x side and looks back at the face), then
+    shifted by ``extra_translation_mm`` (left frame). Its K may differ by ``right_focal_scale``
+    and ``right_principal_offset_px``.
+
+    Parameters
+    ----------
+    face_centre_left_mm : (3,) float, left frame, mm
+    yaw_deg : float
+        Arc angle = turn of the right camera about its vertical axis, in (0, 45].
+
+    Examples
+    --------
+    >>> rig = make_general_rig((0.0, 0.0, 650.0), yaw_deg=15.0)
+    >>> round(rig.baseline_mm, 3)  # chord 2 * 650 * sin(7.5 deg)
+    169.684
+    """
+    c = _checks.as_array(face_centre_left_mm, "face_centre_left_mm", (3,))
+    if not 0 < yaw_deg <= 45:
+        raise ValueError(f"yaw_deg must lie in (0, 45]; got {yaw_deg}")
+    if c[2] <= 0:
+        raise ValueError(f"face_centre_left_mm must lie in front of the camera (Z > 0); got {c.tolist()}")
+    d = _checks.as_array(extra_translation_mm, "extra_translation_mm", (3,))
+    if not 0.5 <= right_focal_scale <= 2.0:
+        raise ValueError(f"right_focal_scale must lie in [0.5, 2]; got {right_focal_scale}")
+    Q = rot_y(-yaw_deg)                      # orientation of the right camera in the left frame
+    centre = c + Q @ (np.zeros(3) - c) + d    # swung left-camera centre, plus the extra shift
+    R = Q.T                                   # X_right = Q^T (X_left - centre)
+    t = -R @ centre
+    K_l = intrinsics(focal_px, image_size_px)
+    K_r = intrinsics(focal_px * right_focal_scale, image_size_px, right_principal_offset_px)
+    return StereoRig("general", Camera(K_l, image_size_px=image_size_px), Camera(K_r, R, t, image_size_px))
+
+
+def draw_general_rig(face_centre_left_mm, seed: int, focal_px: float = 1000.0, image_size_px=(640, 480)) -> tuple[StereoRig, dict]:
+    """A random general rig as in the dev set, and the drawn parameters (for ``meta.json``).
+
+    Yaw uniform in [10, 20] deg, extra translation N(0, 3 mm) per axis, right focal length
+    within +-4 %, right principal point within +-6 px at f = 1000 px (scaled with focal_px).
+    """
+    rng = np.random.default_rng(seed)
+    params = {
+        "yaw_deg": float(rng.uniform(10.0, 20.0)),
+        "extra_translation_mm": rng.normal(0.0, 3.0, 3).round(4).tolist(),
+        "right_focal_scale": float(1.0 + rng.uniform(-0.04, 0.04)),
+        "right_principal_offset_px": (rng.uniform(-6.0, 6.0, 2) * (focal_px / 1000.0)).round(4).tolist(),
+    }
+    return make_general_rig(face_centre_left_mm, focal_px=focal_px, image_size_px=image_size_px, **params), params
+
+
+NATIVE_IMAGE_SIZE_PX = (640, 480)
+NATIVE_FOCAL_PX = 1000.0
+
+
+def scaled_image(image_scale: float) -> tuple[tuple[int, int], float]:
+    """((width, height), focal px) at ``image_scale`` times the native 640 x 480, f = 1000 px.
+
+    >>> scaled_image(2.0)
+    ((1280, 960), 2000.0)
+    """
+    if not 0.25 <= image_scale <= 8.0:
+        raise ValueError(f"image_scale must lie in [0.25, 8]; got {image_scale}")
+    w, h = (int(round(n * image_scale)) for n in NATIVE_IMAGE_SIZE_PX)
+    return (w, h), NATIVE_FOCAL_PX * w / NATIVE_IMAGE_SIZE_PX[0]   # same horizontal field of view
