@@ -85,14 +85,14 @@ def test_occluded_texels_not_sampled_and_filled():
 
 @pytest.mark.slow
 def test_template_bake_matches_synthetic_render(template):
-    synthetic = pytest.importorskip("workbench.synth")
+    synth = pytest.importorskip("workbench.synth")
     S = 256
     tex = np.clip(np.rint(pattern(texel_uvs(S))), 0, 255).astype(np.uint8)
-    vl = synthetic.place_template(template, np.zeros(len(template.parameters)), distance_mm=600.0)
-    cam = synthetic.Camera(K, image_size_px=(W_PX, H_PX))
-    mesh = synthetic.SubjectMesh(vl, template.faces, template.uvs, tex)
-    scene = synthetic.Scene(ambient=1.0, diffuse=0.0)  # image = albedo: unshaded
-    view = synthetic.render_view(mesh, cam, scene, synthetic.RenderConfig(supersampling=1, noise_sigma=0.0))
+    vl = synth.place_template(template, np.zeros(len(template.parameters)), distance_mm=600.0)
+    cam = synth.Camera(K, image_size_px=(W_PX, H_PX))
+    mesh = synth.SubjectMesh(vl, template.faces, template.uvs, tex)
+    scene = synth.Scene(ambient=1.0, diffuse=0.0)  # image = albedo: unshaded
+    view = synth.render_view(mesh, cam, scene, synth.RenderConfig(supersampling=1, noise_sigma=0.0))
     bake = tx.bake_texture(vl, template.faces, template.uvs, [tx.View(view.image_rgb, K)],
                            tx.TextureConfig(size_px=S, min_cos=0.5))
     seen = bake.seen_mask

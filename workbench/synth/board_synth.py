@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import _checks
+from workbench.synth.maths import rotation_about_axis, supersample_centres
 
 _ALBEDO_DARK, _ALBEDO_LIGHT, _ALBEDO_SURROUND = 0.08, 0.88, 0.35
 _TEXELS_PER_MM = 8.0          # a 25 mm square is 200 texels: far finer than a supersample here
@@ -61,9 +62,7 @@ class SyntheticCamera:
         if supersample not in self._rays:
             w, h = self.image_size_px
             s = supersample
-            u = (np.arange(w * s) + 0.5) / s - 0.5        # supersample centres, pixel-centre convention
-            v = (np.arange(h * s) + 0.5) / s - 0.5
-            uu, vv = np.meshgrid(u, v)
+            uu, vv = np.meshgrid(supersample_centres(0, w, s), supersample_centres(0, h, s))
             pts = np.stack([uu, vv], -1).reshape(-1, 1, 2)
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
             xy = cv2.undistortPoints(pts, self.K, self.dist, None, None, None, crit)
@@ -92,8 +91,6 @@ def board_texture(board) -> tuple[np.ndarray, tuple[float, float]]:
     tw = int(round(((cols + 1) * s + 2 * margin) * _TEXELS_PER_MM))
     th = int(round(((rows + 1) * s + 2 * margin) * _TEXELS_PER_MM))
     if board.kind == "charuco":
-        import cv2
-
         cb = board.opencv_charuco()
         inner_w = int(round((cols + 1) * s * _TEXELS_PER_MM))
         inner_h = int(round((rows + 1) * s * _TEXELS_PER_MM))
@@ -102,7 +99,6 @@ def board_texture(board) -> tuple[np.ndarray, tuple[float, float]]:
         m = int(round(margin * _TEXELS_PER_MM))
         tex[m:m + inner_h, m:m + inner_w] = img
         tex = _ALBEDO_DARK + (_ALBEDO_LIGHT - _ALBEDO_DARK) * tex
-        del cv2
     else:
         xs = x0 + (np.arange(tw) + 0.5) / _TEXELS_PER_MM
         ys = y0 + (np.arange(th) + 0.5) / _TEXELS_PER_MM
@@ -214,13 +210,6 @@ def _texture_cached(board):
     return _TEXTURES[key]
 
 
-def _rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    import cv2
-
-    axis = np.asarray(axis, float)
-    return cv2.Rodrigues(axis / np.linalg.norm(axis) * angle_rad)[0]
-
-
 def random_board_poses(
     cameras: list[tuple[SyntheticCamera, np.ndarray, np.ndarray]],
     board,
@@ -276,7 +265,8 @@ def random_board_poses(
         ray = np.linalg.solve(cam0.K, [u, v, 1.0])
         tilt = np.deg2rad(rng.uniform(0.3, 1.0) * max_tilt_deg)
         phi = rng.uniform(0, 2 * np.pi)
-        R = _rotation([np.cos(phi), np.sin(phi), 0.0], tilt) @ _rotation([0, 0, 1.0], rng.uniform(-0.35, 0.35))
+        R = (rotation_about_axis([np.cos(phi), np.sin(phi), 0.0], tilt)
+             @ rotation_about_axis([0, 0, 1.0], rng.uniform(-0.35, 0.35)))
         t = ray * z - R @ mid_b
         X = obj @ R.T + t
         ok = True

@@ -173,6 +173,7 @@ def render_capture(mesh: SubjectMesh, rig: StereoRig, key_point_vertices, scene:
     return SyntheticCapture(mesh, rig, left, right, kv, uv_l, uv_r, click_l, click_r, vis_l, vis_r,
                             float(click_noise_px), scene, conditions)
 
+
 # ----------------------------------------------------------------------------- test captures
 
 MAX_VIEW_ANGLE_DEG = 28.0  # build_test_capture keeps head yaw + right-camera yaw below this

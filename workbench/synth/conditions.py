@@ -116,10 +116,11 @@ class CaptureConditions:
     """The conditions of a real capture, as options of the synthetic rig.
 
     Defaults reproduce the plain dev-set renders. ``skin_clutter``, ``neck`` and ``hair`` add
-    objects to the scene (placed from the face by :func:`place_condition_objects`; the hand,
-    neck and hair are render-only: in the images and depth maps, never in the mesh or masks).
-    ``left`` / ``right`` are per-camera lens and camera effects. ``head_yaw_deg`` is a pose
-    condition used by :func:`build_test_capture` (None: the usual small random yaw).
+    objects to the scene (placed from the face by
+    :func:`workbench.synth.placement.place_condition_objects`; the hand, neck and hair are
+    render-only: in the images and depth maps, never in the mesh or masks). ``left`` / ``right``
+    are per-camera lens and camera effects. ``head_yaw_deg`` is a pose condition used by
+    :func:`workbench.synth.capture.build_test_capture` (None: the usual small random yaw).
     The meaning of each condition: ``../shared/data/stereo_hard_dev/README.md``.
 
     Examples
@@ -226,8 +227,8 @@ def conditions_preset(*names: str) -> CaptureConditions:
     """The union of named single-condition presets (:data:`PRESETS`), e.g. ``("neck", "hair")``.
 
     Names may also come comma-separated in one string. ``high_resolution`` is not a preset:
-    pass ``image_scale=2`` to :func:`make_test_capture`. Conflicting presets (``hand`` and
-    ``panel``) raise ValueError.
+    pass ``image_scale=2`` to :func:`workbench.synth.capture.make_test_capture`. Conflicting
+    presets (``hand`` and ``panel``) raise ValueError.
     """
     out = CaptureConditions()
     for item in names:

@@ -1,4 +1,5 @@
-"""The small maths of the synthetic renderers: axis rotations, the cross-product matrix, bilinear sampling.
+"""The small maths of the synthetic renderers: axis rotations, the cross-product matrix, supersample
+positions, bilinear sampling.
 
 Angles in degrees unless a name says otherwise; images indexed [row, column] with integer (u, v) at
 pixel centres.
@@ -11,21 +12,25 @@ from workbench import _checks
 
 
 def rot_x(deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``deg`` about the x axis (right-handed)."""
     c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
     return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
 
 def rot_y(deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``deg`` about the y axis (right-handed)."""
     c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
     return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
 
 
 def rot_z(deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``deg`` about the z axis (right-handed)."""
     c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
 def skew(t: np.ndarray) -> np.ndarray:
+    """(3, 3) cross-product matrix: ``skew(t) @ x == np.cross(t, x)``."""
     return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
 
 
@@ -35,6 +40,17 @@ def rotation_about_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
 
     axis = np.asarray(axis, float)
     return cv2.Rodrigues(axis / np.linalg.norm(axis) * angle_rad)[0]
+
+
+def supersample_centres(start_px: int, stop_px: int, s: int) -> np.ndarray:
+    """Positions (px) of the s supersamples per pixel of pixels [start_px, stop_px) along one image axis.
+
+    Integer positions are pixel centres, so pixel i's samples sit at i + (k + 0.5) / s - 0.5, k < s.
+
+    >>> supersample_centres(0, 2, 2).tolist()
+    [-0.25, 0.25, 0.75, 1.25]
+    """
+    return (np.arange(start_px * s, stop_px * s) + 0.5) / s - 0.5
 
 
 def bilinear_texture(tex: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 
 from workbench import _checks
 from workbench.synth.conditions import CaptureConditions
-from workbench.synth.maths import bilinear_texture
+from workbench.synth.maths import bilinear_texture, supersample_centres
 from workbench.synth.rig import Camera
 from workbench.synth.scene import LABELS, Ellipsoid, Scene, SubjectMesh
 
@@ -380,12 +380,12 @@ def render_view(mesh: SubjectMesh, camera: Camera, scene: Scene = Scene(), confi
     coverage = np.empty((h, w))
     hidden = 0
     # supersamples (float32 rays: shading only); sample (i, j) sits at ((j + .5) / s - .5, (i + .5) / s - .5)
-    u = (np.arange(w * s) + 0.5) / s - 0.5
+    u = supersample_centres(0, w, s)
     rows = max(1, _STRIP_SAMPLES // (w * s * s))
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
         n = r1 - r0
-        xs, ys = _sample_xy(camera, u, (np.arange(r0 * s, r1 * s) + 0.5) / s - 0.5, np.float32)
+        xs, ys = _sample_xy(camera, u, supersample_centres(r0, r1, s), np.float32)
         tr = _trace(g, xs, ys, shade=True)
         img[r0:r1] = _box_mean(tr.colour, n, s, w)
         # coverage counted exactly (a float mean of 0/1 could land a hair below 0.5)

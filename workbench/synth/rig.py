@@ -1,6 +1,6 @@
 """The cameras of a synthetic stereo pair: pinhole K with OpenCV lens distortion, placed relative to the left camera.
 
-Conventions (those of the dev sets, ``docs/FORMATS.md`` where present):
+Conventions (those of the dev sets, ``../shared/data/stereo_dev/README.md``):
 
 - pixels: integer (u, v) is a pixel centre; a point of a camera's frame appears at
   ``cv2.projectPoints(X, 0, 0, K, dist)`` (pinhole ``u = fx X / Z + cx`` when dist = 0);
