@@ -1,5 +1,12 @@
 """Synthetic captures for tests and demos: rendered faces and calibration boards.
 
+A face capture is built from ``rig`` (the two cameras), ``scene`` (the textured face, the wall and
+the render-only objects, with ``textures`` for their procedural albedo), ``conditions`` (clutter,
+lens and camera effects of real captures), ``placement`` (where the face and the condition objects
+go), ``raycast`` (the renderer) and ``capture`` (both views, the key points, test captures written
+in the dev-set format); ``maths`` holds their small shared maths. ``board_synth`` renders
+calibration boards.
+
 Public names are imported lazily from their modules (``import workbench.synth`` stays cheap).
 """
 from __future__ import annotations
@@ -16,37 +23,46 @@ _EXPORTS = {
     "render_board": "board_synth",
     "render_rig_views": "board_synth",
     "toed_in_rig": "board_synth",
-    # synthetic
-    "Camera": "synthetic",
-    "CaptureConditions": "synthetic",
-    "Ellipsoid": "synthetic",
-    "NeckCylinder": "synthetic",
-    "Panel": "synthetic",
-    "Placement": "synthetic",
-    "RenderConfig": "synthetic",
-    "RenderedView": "synthetic",
-    "Scene": "synthetic",
-    "StereoRig": "synthetic",
-    "SyntheticCapture": "synthetic",
-    "SubjectMesh": "synthetic",
-    "ViewConditions": "synthetic",
-    "bilinear_depth": "synthetic",
-    "build_test_capture": "synthetic",
-    "conditions_meta": "synthetic",
-    "conditions_preset": "synthetic",
-    "draw_general_rig": "synthetic",
-    "head_frame_from_key_points": "synthetic",
-    "intrinsics": "synthetic",
-    "make_general_rig": "synthetic",
-    "make_parallel_rig": "synthetic",
-    "make_test_capture": "synthetic",
-    "place_condition_objects": "synthetic",
-    "place_template": "synthetic",
-    "render_capture": "synthetic",
-    "render_view": "synthetic",
-    "scaled_image": "synthetic",
-    "template_placement": "synthetic",
-    "write_capture_folder": "synthetic",
+    # rig
+    "Camera": "rig",
+    "StereoRig": "rig",
+    "draw_general_rig": "rig",
+    "intrinsics": "rig",
+    "make_general_rig": "rig",
+    "make_parallel_rig": "rig",
+    "scaled_image": "rig",
+    # scene
+    "Ellipsoid": "scene",
+    "LABELS": "scene",
+    "NeckCylinder": "scene",
+    "Panel": "scene",
+    "Scene": "scene",
+    "SubjectMesh": "scene",
+    # conditions
+    "CaptureConditions": "conditions",
+    "PRESETS": "conditions",
+    "ViewConditions": "conditions",
+    "conditions_preset": "conditions",
+    # placement
+    "Placement": "placement",
+    "head_frame_from_key_points": "placement",
+    "place_condition_objects": "placement",
+    "place_template": "placement",
+    "template_placement": "placement",
+    # raycast
+    "RenderConfig": "raycast",
+    "RenderedView": "raycast",
+    "render_view": "raycast",
+    "visible_from": "raycast",
+    # maths
+    "bilinear_depth": "maths",
+    # capture
+    "SyntheticCapture": "capture",
+    "build_test_capture": "capture",
+    "conditions_meta": "capture",
+    "make_test_capture": "capture",
+    "render_capture": "capture",
+    "write_capture_folder": "capture",
 }
 __all__ = sorted(_EXPORTS)
 
