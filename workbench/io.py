@@ -43,8 +43,8 @@ RIG_TYPES = ("parallel", "calibrated", "general")
 
 MAX_JSON_BYTES = 1 << 20         # calib.json / landmarks.json / params.json are a few kB
 MAX_JSON_DEPTH = 32              # the capture format nests 4 deep; deeper is not a capture
-MAX_IMAGE_PIXELS = 40_000_000    # 40 MP (7296x5472, measured): reconstruct 3.1 s / 0.6 GB peak without texture
-                                 # and report, 53 s / 5.2 GB with them (the bake reads full-size views)
+MAX_IMAGE_PIXELS = 40_000_000    # 40 MP (7296x5472): its time and peak memory are in docs/PERFORMANCE.md
+                                 # (the bake reads full-size views)
 MAX_IMAGE_BYTES = 256 << 20
 MIN_IMAGE_SIDE_PX = 32           # a face needs some pixels; smaller images cannot hold one
 
@@ -88,7 +88,7 @@ def check_input_file(path: Path, what: str = "a file") -> Path:
 
 
 def _json_depth(text: str) -> int:
-    """Deepest [ / { nesting of JSON text, strings ignored (no recursion, ~10 ms per MB)."""
+    """Deepest [ / { nesting of JSON text, strings ignored (no recursion)."""
     bare = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text)
     b = np.frombuffer(bare.encode("utf-8", "replace"), dtype=np.uint8)
     step = (np.isin(b, (ord("["), ord("{"))).astype(np.int64) - np.isin(b, (ord("]"), ord("}"))))
@@ -621,7 +621,7 @@ def write_image_rgb(path: Path, rgb: np.ndarray) -> None:
     arr = np.asarray(rgb)
     if arr.ndim == 3:
         arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
-    # RLE strategy: 20x faster than the default filter search at level 9 on renders and
+    # RLE strategy: much faster than the default filter search at level 9 on renders and
     # textures, and the files come out no larger (PNG stays lossless either way)
     ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 9, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
     if not ok:

@@ -1,4 +1,4 @@
-"""A local web page for placing the five key points by hand in both views (issue 15, item 5).
+"""A local web page for placing the five key points by hand in both views.
 
 :class:`PickerServer` serves, on 127.0.0.1 only (stdlib :mod:`http.server`, no CDN, plain JS):
 

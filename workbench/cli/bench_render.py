@@ -101,7 +101,7 @@ def bench_capture(capture_dir: Path, out: Path, bake_repeats: int = 5) -> dict:
         [texturing.right_view(capture, mask=rec.sparse.skin_right.mask)]
         if capture.calib.R_right_from_left is not None else [])
     bakes = []
-    for _ in range(bake_repeats):         # one bake is ~0.1 s: a single timing is mostly noise
+    for _ in range(bake_repeats):         # one bake is short: a single timing is mostly noise
         t0 = time.perf_counter()
         tm = texturing.texture_mesh(rec.vertices_cam_mm, rec.template.faces, views, rec.template)
         bakes.append(time.perf_counter() - t0)

@@ -1,4 +1,4 @@
-"""Reconstruct every subject of a dataset and evaluate it against its ground truth (issue 7).
+"""Reconstruct every subject of a dataset and evaluate it against its ground truth.
 
     python pipelines/benchmark.py DATASET_DIR --out OUT_DIR [--matcher svd|relaxation]
         [--fit none|paper|joint|fine] [--template full|paper] [--workers N]

@@ -259,7 +259,7 @@ def run(image_dir: Path, out_json: Path, board, config, strict: bool = False, mo
         io.write_image_rgb(tmp / "report" / "per_view_errors.png", rep.per_view_errors_png(names, series))
         figs["errors"] = "per_view_errors.png"
         for (name, cam), side in zip(cams.items(), sides):
-            # one half-size sheet per camera: PNG-encoding every full-size image took 0.5 s each
+            # one half-size sheet per camera: PNG-encoding every full-size image is slow
             drawn = [rep.detection_png(grays[d.name], d, cam, board) for d in all_dets[side]]
             png = f"corners_{side}.png"
             io.write_image_rgb(tmp / "report" / png, rep.contact_sheet(drawn))

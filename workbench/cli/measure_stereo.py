@@ -1,4 +1,4 @@
-"""Measure the stereo front end on the dev data and print a table (issue 3).
+"""Measure the stereo front end on the dev data and print a table.
 
     python pipelines/measure_stereo.py [--data ../shared/data/stereo_dev]
 

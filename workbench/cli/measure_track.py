@@ -16,7 +16,7 @@ The emotion mapping is learned on the dev videos (``learn_track_mapping.py``), s
 cross-validated: learned on every other subject, tested on this one. The in-sample figures (learned
 on the same subject) and the library's prototypes (nothing learned) are printed beside it.
 
-Clear frames (the issue's rule): one true weight >= 0.6 and the others < 0.1, or all < 0.05
+Clear frames: one true weight >= 0.6 and the others < 0.1, or all < 0.05
 (neutral); ours: the largest weight if >= 0.3, else neutral.
 """
 from __future__ import annotations
@@ -81,7 +81,7 @@ def our_labels(W) -> np.ndarray:
 
 
 def evaluate(frames, W_true, R_true) -> dict:
-    """The issue's figures for tracked frames against the truth."""
+    """The reported figures for tracked frames against the truth."""
     from workbench.affect.tracking import EMOTIONS, geodesic_deg
 
     n = min(len(frames), len(W_true))

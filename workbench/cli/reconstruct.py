@@ -74,7 +74,7 @@ def run(capture_dir: Path, out_dir: Path, matcher: str = "relaxation", fit: str 
             tm = texturing.texture_reconstruction(rec, capture)
             t2 = time.perf_counter()
             texturing.write_textured_obj(tmp, tm.vertices, tm.faces, tm.uvs, tm.texture_rgb)
-            # "texture" is the bake (in memory), as issue 12 measures it; writing the files apart
+            # "texture" is the bake (in memory), as bench_render measures it; writing the files apart
             timings["texture"], timings["texture_files"] = t2 - t1, time.perf_counter() - t2
         timings["reconstruct_with_outputs"] = time.perf_counter() - t0
         if auto is not None:

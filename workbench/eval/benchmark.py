@@ -1,4 +1,4 @@
-"""Benchmark over a dataset: the per-subject job, its scheduling, and the aggregation (issue 7).
+"""Benchmark over a dataset: the per-subject job, its scheduling, and the aggregation.
 
 A dataset is a folder of subject folders, each with ``capture/`` (what a rig user has) and
 ``gt/`` (ground truth), as ``../shared/data/stereo_dev``. :func:`run_subject` is the job

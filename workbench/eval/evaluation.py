@@ -4,7 +4,7 @@ The only module that reads ``gt/`` (see ``../shared/data/stereo_dev/README.md``)
 reconstruction reads ``capture/`` alone. Sections:
 
 1. Ground truth: :class:`GroundTruth`, :func:`read_ground_truth`.
-2. Stereo metrics (issue 3): true right-image position of left pixels, match precision,
+2. Stereo metrics: true right-image position of left pixels, match precision,
    point-to-surface distance, skin-mask IoU, and :func:`stereo_metrics` bundling them for
    one :class:`workbench.stereo.two_view.SparseResult`.
 3. Fitting metrics: to be added by the fitting stage.

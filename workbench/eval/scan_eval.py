@@ -40,7 +40,7 @@ def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     from the landmarks and ICP stays rigid, because a free scale in ICP shrinks the scan into a
     prediction that covers more of the head than the scan.
 
-    Until issue 13 this was a numpy loop (exact closest points + Umeyama, trimmed each round,
+    An earlier version was a numpy loop (exact closest points + Umeyama, trimmed each round,
     40 rounds at most). On the 8 dev captures (stereo_dev, stereo_hard_dev) that loop stopped at
     its cap on 4 of 8 from landmarks, and without landmarks one similarity median was 1.2 mm
     from its converged value. Against that loop run to convergence (400 rounds, 1e-7) this one

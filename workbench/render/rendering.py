@@ -62,10 +62,7 @@ screen-space distance to the hit triangle's edges, as in Baerentzen et al., "Sin
 wireframe rendering", SIGGRAPH 2006 sketches), silhouette outlines (``silhouette=True``),
 and point clouds drawn as depth-tested discs of ``point_size_px`` diameter.
 
-Speed (``pipelines/bench_render.py``; loaded 2-core Xeon, one thread, the 468-vertex template,
-textured or not): 0.07-0.08 s at 640x480, 0.33 s at 1280x960 (Filament took 0.38-0.41 s and
-0.67-0.72 s, plus stalls); 200 renders between idle and busy 0.2 s gaps: median 0.077 s, slowest
-0.12 s, no stall.
+Speed: ``pipelines/bench_render.py`` times it against OpenCV SIFT (figures: ``docs/PERFORMANCE.md``).
 """
 from __future__ import annotations
 

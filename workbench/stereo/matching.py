@@ -896,7 +896,7 @@ def _warped_grid(M: np.ndarray, window_px: int) -> np.ndarray:
     """(m, P, 2) float32 offsets of a W×W patch grid mapped by each match's affine M (m, 2, 2)."""
     off = np.arange(-(window_px // 2), window_px // 2 + 1, dtype=np.float64)
     ox, oy = np.meshgrid(off, off)
-    # matmul, not einsum: the same two products and one sum per entry, 10x faster
+    # matmul, not einsum: the same two products and one sum per entry, much faster
     return np.matmul(np.stack([ox.ravel(), oy.ravel()], axis=1), M.transpose(0, 2, 1)).astype(np.float32)
 
 

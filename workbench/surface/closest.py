@@ -25,7 +25,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-# imported with the module: a first query must not pay Open3D's 0.4 s import inside a timed stage
+# imported with the module: a first query must not pay Open3D's import inside a timed stage
 import open3d as o3d
 
 from workbench import _checks

@@ -1,6 +1,6 @@
 """Mesh quality measures: triangle shape, faceting, curvature smoothness, surface distances.
 
-Where pymeshlab computes the same quantity it does so here (issue 13): the aspect ratio
+Where pymeshlab computes the same quantity it does so here: the aspect ratio
 (its ``inradius/circumradius`` face quality), the edge and boundary-edge counts
 (``get_topological_measures``) and the surface distances (``get_hausdorff_distance``). The
 dihedral angles (pymeshlab has no per-edge measure) and the mean curvature (pymeshlab's

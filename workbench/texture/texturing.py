@@ -446,7 +446,7 @@ class _UVRaster:
 
     def interp(self, per_vertex) -> np.ndarray:
         """(n, c) per-vertex values -> (k, c) float32 at the texel centres. The sparse product sums
-        the three corners in order in float32: the same numbers as three gathers, ~7x faster."""
+        the three corners in order in float32: the same numbers as three gathers, faster."""
         return np.ascontiguousarray(self.weights @ np.ascontiguousarray(per_vertex, np.float32))
 
 

@@ -2,6 +2,6 @@
 
 ``classifier`` (fer's FER2013 mini-Xception, numpy forward pass), ``faces`` (the face crop and the
 scan video's peak frames), ``browser`` (avatar.glb in three.js and the telepresence receiver, in
-headless Chromium), ``measure`` (renders, scores, summaries, the issue's targets). The command is
+headless Chromium), ``measure`` (renders, scores, summaries, the targets). The command is
 ``workbench measure-affect`` (:mod:`workbench.cli.measure_affect`).
 """

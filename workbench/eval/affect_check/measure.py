@@ -27,7 +27,7 @@ CLASSES = ("neutral", "happy", "sad", "fear", "disgust", "anger", "surprise")
 VIEWS = {"front": 0.0, "yaw+20": 20.0, "yaw-20": -20.0}   # camera yaw toward the subject's left, degrees
 VIEWERS = ("ours", "three", "telepresence")
 RENDER_PX = 480
-# the targets
+# the targets the measurement reports pass or fail against
 MIN_READ_PER_RENDER = 4
 READ_RATE_FLOOR = 0.75
 MIN_RATIO = 2.0
