@@ -69,8 +69,9 @@ $(AUTO_VENV)/.installed: pyproject.toml constraints.txt
 	  assert cv == ['opencv-python-headless'], cv; print('auto environment: mediapipe', mp.__version__, 'with', cv[0], cv2.__version__)"
 	touch $@
 
-# Everything the targets above and the tests generate that git does not track.
+# Everything the targets above, the pipelines' default outputs (reports/) and the tests generate that git does not track.
 clean:
-	rm -rf $(VENV) $(AUTO_VENV) reports/demo build dist *.egg-info .pytest_cache .hypothesis \
+	find reports -mindepth 1 -maxdepth 1 ! -name .gitkeep -exec rm -rf {} +
+	rm -rf $(VENV) $(AUTO_VENV) build dist *.egg-info .pytest_cache .hypothesis \
 	  tools/gltf-validator/node_modules tools/gltf-viewer/node_modules workbench/telepresence/web/node_modules
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +
