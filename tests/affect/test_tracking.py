@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from workbench.affect import tracking as tk
-from workbench.telepresence import codec as tp
+from workbench.affect.library import read_fitted_face
+from workbench import telepresence as tp
 
 pytest.importorskip("mediapipe")
 
@@ -50,7 +51,7 @@ def test_one_euro_holds_a_constant_and_follows_a_step():
 
 
 def test_no_face_stretches():
-    from workbench.cli.track import no_face_stretches
+    from workbench.affect.tracking_run import no_face_stretches
 
     found = [True] * 5 + [False] * 20 + [True] * 3 + [False] * 4 + [True]
     assert no_face_stretches(found, 15.0) == [(5, 24)]
@@ -169,8 +170,8 @@ def render_clip(recon, script):
     from workbench.render import rendering
 
     rdir, cap = recon
-    rec = tk.read_reconstruction(rdir)
-    person = tk.person_model(rec.template, load_library("full"), rec.face_cam_mm, rec.sim, "emotion")
+    rec = read_fitted_face(rdir)
+    person = tk.person_model(rec.template, load_library("full"), rec.vertices_cam_mm, rec.sim, "emotion")
     cal = io.read_calibration(cap / "calib.json")
     tex = io.read_image_rgb(rdir / "face_texture.png")
     c = person.centre_mm
@@ -199,7 +200,7 @@ def test_rendered_clip_round_trip(sample_recon):
     script = ([(w(), [0, 0, 0])] * 3 + [(w(happy=0.5), [4, 0, 0])] + [(w(happy=1.0), [8, 0, 0])] * 2
               + [(w(), [0, 0, 0])] + [(w(surprise=0.5), [-3, 3, 1])] + [(w(surprise=1.0), [-6, 5, 2])] * 2)
     frames, truth = render_clip(sample_recon, script)
-    rec = tk.read_reconstruction(sample_recon[0])
+    rec = read_fitted_face(sample_recon[0])
     cfg = tk.TrackerConfig(min_cutoff_hz=None, basis="emotion")   # the rendered expressions are in this basis
     person = tk.build_person(rec, cfg, capture_dir=sample_recon[1])
     assert person.calibration.startswith("capture left image")
@@ -221,7 +222,7 @@ def test_rendered_clip_round_trip(sample_recon):
 
 def test_no_face_frames_hold_the_last_values(sample_recon):
     frames, _ = render_clip(sample_recon, [(np.zeros(6), [5, 0, 0])] * 2)
-    rec = tk.read_reconstruction(sample_recon[0])
+    rec = read_fitted_face(sample_recon[0])
     person = tk.build_person(rec, capture_dir=sample_recon[1])
     cam = tk.default_camera(rec, sample_recon[1])
     blank = np.full_like(frames[0], 128)
@@ -236,7 +237,7 @@ def test_no_face_frames_hold_the_last_values(sample_recon):
 def test_frame_of_another_size_is_refused(sample_recon):
     from workbench.io import CaptureError
 
-    rec = tk.read_reconstruction(sample_recon[0])
+    rec = read_fitted_face(sample_recon[0])
     cam = tk.default_camera(rec, sample_recon[1])
     with tk.Tracker(tk.build_person(rec, capture_dir=sample_recon[1]), cam.K, cam.dist, None, None, cam.image_size) as tr:
         with pytest.raises(CaptureError, match="calibration is for"):

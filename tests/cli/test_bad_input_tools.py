@@ -91,23 +91,25 @@ def recon(tmp_path_factory, template):
 
 
 def test_the_unmutated_reconstruct_folder_loads(recon):
-    from workbench.cli import telepresence
+    from workbench.telepresence import read_avatar_source
 
-    rec = telepresence.load_reconstruction(recon)
-    assert rec.vertices_cam_mm.shape == (rec.template.n_vertices, 3) and rec.texture_rgb.shape == (64, 64, 3)
+    face, face_mm, texture = read_avatar_source(recon)
+    assert face.vertices_cam_mm.shape == face_mm.shape == (face.template.n_vertices, 3)
+    assert texture.shape == (64, 64, 3)
 
 
 @pytest.mark.parametrize("name", list(TELE))
 def test_telepresence_rejects_cleanly(recon, name, tmp_path, capsys):
     from workbench.cli import telepresence
+    from workbench.telepresence.measure import RESULT_FILES
 
     _, _, _, code, words = TELE[name]
     r = make_tele_case(tmp_path, recon, name)
     out = tmp_path / "out"
     out.mkdir()
     (out / "telepresence.json").write_text("stale result of an earlier run")
-    rc = telepresence.main([str(r), "--out", str(out), "--renderer", "numpy"])
-    assert _problems(rc, code, capsys.readouterr().err, words, out, telepresence.RESULT_FILES) == []
+    rc = telepresence.main([str(r), "--out", str(out)])
+    assert _problems(rc, code, capsys.readouterr().err, words, out, RESULT_FILES) == []
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 

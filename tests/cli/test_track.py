@@ -170,7 +170,7 @@ def test_tracking_source_says_when_it_read_each_frame(recon, clip):
     import time
 
     from workbench.affect import tracking as tk
-    from workbench.telepresence import codec as tp
+    from workbench import telepresence as tp
 
     rdir, cap = recon
     from workbench.telepresence.sender import TrackingSource

@@ -1,4 +1,4 @@
-"""workbench.telepresence.codec and pipelines/telepresence.py: codec round trips, rejection of bad
+"""workbench.telepresence (bits, package, stream, viewer) and pipelines/telepresence.py: codec round trips, rejection of bad
 input, keyframe joining, the live server over a real socket, and the viewers in headless Chromium."""
 from __future__ import annotations
 
@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from workbench.affect import library as affect
-from workbench.telepresence import codec as tp
+from workbench import telepresence as tp
+from workbench.telepresence import bits
 from workbench.telepresence.server import LiveServer
 from workbench.fit.alignment import Similarity
 
@@ -66,16 +67,16 @@ def texture():
 def test_exp_golomb_round_trip_and_crc8():
     vals = [0, 1, -1, 2, -7, 100, -255, 4095, -40000]
     for k in (0, 1, 4, 9):
-        bw = tp._BitWriter()
+        bw = bits.BitWriter()
         for v in vals:
             bw.write_se(v, k)
         bw.write(0b101, 3)
-        br = tp._BitReader(bw.getvalue(), "test")
+        br = bits.BitReader(bw.getvalue(), "test")
         assert [br.read_se(k) for _ in vals] == vals and br.read(3) == 0b101
-        assert sum(tp._ue_bits(tp._zigzag(v), k) for v in vals) + 3 <= 8 * len(bw.getvalue())
-    assert tp._crc8(b"123456789") == 0xF4                     # CRC-8/SMBUS check value
+        assert sum(bits.ue_bits(bits.zigzag(v), k) for v in vals) + 3 <= 8 * len(bw.getvalue())
+    assert bits.crc8(b"123456789") == 0xF4                     # CRC-8/SMBUS check value
     with pytest.raises(tp.CodecError, match="truncated"):
-        tp._BitReader(b"\x00", "x").read_ue(0)
+        bits.BitReader(b"\x00", "x").read_ue(0)
 
 
 # ----------------------------------------------------------------------------- avatar package
@@ -396,7 +397,7 @@ def offline_run(repo_root, template, sim, face, texture, tmp_path_factory):
     root = tmp_path_factory.mktemp("tele")
     rdir = _write_recon(root / "recon", template, sim, face[1], texture)
     out = root / "out"
-    r = _pipeline(repo_root, rdir, "--out", out, "--renderer", "numpy", "--video-size", "96x104", "--video-crf", "40")
+    r = _pipeline(repo_root, rdir, "--out", out, "--video-size", "96x104", "--video-crf", "40")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     return root, out
 

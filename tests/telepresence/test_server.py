@@ -1,6 +1,6 @@
 """workbench.telepresence.server against hostile clients, on 127.0.0.1 only.
 
-The server runs in its own process (``workbench.cli.bench_server.ServerProcess``) so that its
+The server runs in its own process (``workbench.telepresence.bench.ServerProcess``) so that its
 memory (VmRSS) and log are its own. Malformed handshakes and frames are written with plain
 sockets (a WebSocket library will not send them). Every case asserts the HTTP status or close
 code, the server's memory or counters, no traceback in its log, and that a fresh viewer gets
@@ -27,8 +27,8 @@ import urllib.request
 import numpy as np
 import pytest
 
-from workbench.cli.bench_server import ServerProcess
-from workbench.telepresence import codec as tp
+from workbench.telepresence.bench import ServerProcess
+from workbench import telepresence as tp
 from workbench.telepresence.server import LiveServer, ServerLimits, parse_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -44,7 +44,7 @@ Frames: the video camera's OpenCV frame (x right, y down, z forward), mm. ``R_ca
 rotation relative to its pose in the reconstruction (the calibration gives the video camera's
 intrinsics; it is taken to stand where the capture's left camera stood, as on the dev videos);
 ``pose_deg`` is the same rotation in the stream's convention
-(``workbench.telepresence.codec.pose_matrix``: yaw, pitch, roll in the face frame).
+(``workbench.telepresence.pose_matrix``: yaw, pitch, roll in the face frame).
 """
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ from workbench.types import StageError
 
 log = logging.getLogger("workbench")
 
-EMOTIONS = ("happy", "sad", "fear", "disgust", "anger", "surprise")   # = telepresence.codec.EMOTIONS
+EMOTIONS = ("happy", "sad", "fear", "disgust", "anger", "surprise")   # = telepresence.EMOTIONS
 BASES = ("au", "au_all", "emotion")
 MAPPING_FILE = Path(__file__).resolve().parent / "track_mapping.json"
 
@@ -328,7 +328,7 @@ def geodesic_deg(Ra, Rb) -> float:
 
 def stream_pose_deg(R_camera, cam_R) -> np.ndarray:
     """(yaw, pitch, roll) deg with ``pose_matrix(yaw, pitch, roll) = cam_R^T R_camera cam_R``: the
-    camera-frame head rotation in the face frame (``codec.pose_matrix``: ``R_y R_x R_z``)."""
+    camera-frame head rotation in the face frame (``telepresence.pose_matrix``: ``R_y R_x R_z``)."""
     from scipy.spatial.transform import Rotation
 
     P = np.asarray(cam_R).T @ np.asarray(R_camera) @ np.asarray(cam_R)
@@ -867,32 +867,11 @@ def capture_dir_of(rdir: Path, params: dict) -> Path | None:
     return cand if (cand / "calib.json").is_file() else None
 
 
-@dataclass(frozen=True, eq=False)
-class Reconstruction:
-    """A reconstruct folder as the tracker reads it."""
-
-    name: str
-    template: object
-    sim: object
-    face_cam_mm: np.ndarray
-    capture_dir: Path | None
-    params: dict
-
-
-def read_reconstruction(rdir) -> Reconstruction:
-    """params.json and the fitted face of a reconstruct folder (``affect.read_fitted_face``)."""
-    from workbench.affect import library as affect
-
-    face = affect.read_fitted_face(rdir)
-    return Reconstruction(face.name, face.template, face.sim, face.vertices_cam_mm,
-                          capture_dir_of(Path(rdir), face.params.data), face.params.data)
-
-
-def default_camera(rec: Reconstruction, capture_dir=None) -> Camera:
-    """The reconstruction's left camera (its capture's calib.json)."""
+def default_camera(rec, capture_dir=None) -> Camera:
+    """The left camera (its capture's calib.json) of a reconstruction (``affect.library.FittedFace``)."""
     from workbench import io
 
-    cdir = Path(capture_dir) if capture_dir is not None else rec.capture_dir
+    cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rec.params.path.parent, rec.params.data)
     if cdir is None:
         raise io.CaptureError(f"{rec.name}/params.json: its 'capture_dir' does not lead to a capture folder, so the "
                               "video camera is unknown: pass --calib CALIB_JSON (image_size, K, dist)",
@@ -902,9 +881,9 @@ def default_camera(rec: Reconstruction, capture_dir=None) -> Camera:
                   "reconstruction's left camera (capture calib.json)")
 
 
-def build_person(rec: Reconstruction, config: TrackerConfig | None = None, library=None,
+def build_person(rec, config: TrackerConfig | None = None, library=None,
                  capture_dir=None) -> PersonModel:
-    """The person's model, landmarks calibrated on the capture's left image (``capture_dir``,
+    """The person's model of a reconstruction (``affect.library.FittedFace``), landmarks calibrated on the capture's left image (``capture_dir``,
     default the one params.json names) when it is there (else left for the first video frame;
     module docstring, step 2)."""
     from workbench import io
@@ -915,8 +894,8 @@ def build_person(rec: Reconstruction, config: TrackerConfig | None = None, libra
     if rec.template.n_vertices != 468:
         raise StageError("track", f"the tracker needs the 'full' template (468 vertices = MediaPipe's landmarks); "
                          f"this reconstruction uses {rec.template.variant!r} ({rec.template.n_vertices} vertices)")
-    person = person_model(rec.template, library, rec.face_cam_mm, rec.sim, config.basis)
-    cdir = Path(capture_dir) if capture_dir is not None else rec.capture_dir
+    person = person_model(rec.template, library, rec.vertices_cam_mm, rec.sim, config.basis)
+    cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rec.params.path.parent, rec.params.data)
     if cdir is None:
         return person
     if not (cdir / "left.png").is_file() or not (cdir / "calib.json").is_file():
@@ -942,8 +921,10 @@ def prepare_sender(rdir, calib=None, capture=None, config: TrackerConfig | None 
     ``calib``: the video camera's JSON (default the reconstruction's left camera); ``capture``:
     the capture folder (default the one params.json names); ``mapping_path``: "default" (the
     shipped :data:`MAPPING_FILE` for the AU basis), None (the library's prototypes) or a path."""
+    from workbench.affect.library import read_fitted_face
+
     config = config or TrackerConfig()
-    rec = read_reconstruction(rdir)
+    rec = read_fitted_face(rdir)
     camera = read_video_calib(calib) if calib is not None else default_camera(rec, capture)
     person = build_person(rec, config, capture_dir=capture)
     if mapping_path == "default":
@@ -955,7 +936,7 @@ class Sender:
     """The telepresence sender loop's front half: frames from a video file or a live camera,
     tracked at the source's own rate (``realtime``: a video is paced to its frame rate, as a
     camera delivers it). ``frames()`` yields :class:`TrackFrame`; encode each with
-    ``codec.quantize(config, f.weights[None], f.pose_deg[None])`` and a ``StreamEncoder``.
+    ``telepresence.quantize(config, f.weights[None], f.pose_deg[None])`` and a ``StreamEncoder``.
 
     >>> # s = Sender("RECON_DIR"); for f in s.frames("video.mp4"): send(f.weights, f.pose_deg)
     """

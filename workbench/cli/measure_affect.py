@@ -86,10 +86,10 @@ def measure_person(person, scan_input, work: Path, viewers, views: dict, transfe
             shots = browsers["three"].shots(adir / "avatar.glb", [None, *m.CLASSES[1:]], list(views.values()))
             imgs = m.browser_images(shots, views)
         else:
-            from workbench.cli.telepresence import load_reconstruction
+            from workbench.telepresence import read_avatar_source
 
-            rec = load_reconstruction(rdir)
-            shots, package_bytes = browsers["telepresence"].shots(rec.template, rec.face_mm, rec.texture_rgb,
+            face, face_mm, texture = read_avatar_source(rdir)
+            shots, package_bytes = browsers["telepresence"].shots(face.template, face_mm, texture,
                                                                   [None, *m.CLASSES[1:]], list(views.values()))
             imgs = m.browser_images(shots, views)
             extra["telepresence_package_bytes"] = package_bytes

@@ -106,12 +106,13 @@ def evaluate(frames, W_true, R_true) -> dict:
 
 def track(subject: Path, rdir: Path, config, mapping_path):
     """(frames, seconds of tracking, video duration) with the real Tracker."""
+    from workbench.affect.tracking_run import track_video
     from workbench.cli import track as cli_track
 
     rec, person, camera, mapping, _ = cli_track.prepare(rdir, subject / "video" / "calib.json", subject / "capture",
                                                          config, mapping_path)
     t0 = time.perf_counter()
-    res = cli_track.track_video(subject / "video" / "sender.mp4", rec, person, camera, config, mapping)
+    res = track_video(subject / "video" / "sender.mp4", rec, person, camera, config, mapping)
     sec = time.perf_counter() - t0
     return res["frames"], sec, len(res["frames"]) / res["info"].fps, res["timings_s"], person
 

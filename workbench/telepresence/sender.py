@@ -2,10 +2,20 @@
 call (:class:`workbench.telepresence.server.LiveServer`'s ``source=``)."""
 from __future__ import annotations
 
-from workbench.affect.tracking import Sender
-from workbench.telepresence.codec import quantize
+from dataclasses import asdict
 
-__all__ = ["TrackingSource"]
+from workbench.affect.tracking import Sender
+from workbench.telepresence.stream import StreamConfig, quantize
+
+__all__ = ["TrackingSource", "tracking_source"]
+
+
+def tracking_source(rdir, source, stream_config: StreamConfig, calib=None, capture=None) -> "TrackingSource":
+    """The tracked sender of reconstruct folder ``rdir`` on ``source`` (a video path or a camera
+    index), its stream at the source's frame rate (``stream_config`` with its ``fps`` replaced)."""
+    sender = Sender(rdir, calib, capture)
+    cfg = StreamConfig(**{**asdict(stream_config), "fps": max(1, int(round(sender.fps(source))))})
+    return TrackingSource(sender, source, cfg)
 
 
 class TrackingSource:

@@ -33,7 +33,7 @@ sender (video or camera tracking) passes its own ``source=``. A source is any ob
     frames per second it produces (float; within 0.5 of the stream's ``StreamConfig.fps``).
 ``next_frame()``
     returns ``(values, found)`` or ``(values, found, t_read)`` for the next frame: ``values`` a
-    (C,) int64 row of channel values as :func:`workbench.telepresence.codec.quantize` makes them
+    (C,) int64 row of channel values as :func:`workbench.telepresence.stream.quantize` makes them
     (``C = config.n_channels``), or ``None`` to repeat the previous row; ``found`` a bool, whether
     the sender saw a face in this frame (counted in :meth:`LiveServer.stats`); ``t_read`` the
     ``time.monotonic()`` at which the frame was read from its camera or file, so that the
@@ -86,7 +86,7 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Response
 
-from workbench.telepresence.codec import StreamConfig, StreamEncoder, encode_stream_header
+from workbench.telepresence.stream import StreamConfig, StreamEncoder, encode_stream_header
 
 log = logging.getLogger("workbench")
 # the library logs every connection at INFO: with 100 viewers that drowns the pipeline's own lines
@@ -104,7 +104,7 @@ class _NoHandshakeTracebacks(logging.Filter):
 
 _ws_log.addFilter(_NoHandshakeTracebacks())
 
-_SEQ_MOD = 128                     # frame numbers on the wire are mod 128 (codec module docstring)
+_SEQ_MOD = 128                     # frame numbers on the wire are mod 128 (stream module docstring)
 _CATCH_UP_S = 1.0                  # a producer this late (a busy machine) catches up; later: continues from now
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 

@@ -335,9 +335,9 @@ class TelepresenceViewer(_PageInBrowser):
 
     def shots(self, template, face_mm: np.ndarray, texture_rgb: np.ndarray, emotions, yaws_deg) -> tuple[dict, int]:
         """({(emotion or None, yaw): RGB}, avatar package bytes) of a face in the face frame (template
-        axes, mm; ``workbench.cli.telepresence.Reconstruction.face_mm``) with its texture."""
+        axes, mm; ``workbench.telepresence.read_avatar_source``) with its texture."""
         from workbench.affect import library as affect
-        from workbench.telepresence import codec as tp
+        from workbench import telepresence as tp
 
         model = tp.receiver_model(template, affect.load_library(template.variant))
         package = tp.encode_avatar(face_mm, texture_rgb, model, tp.AvatarConfig())
