@@ -141,6 +141,7 @@ def test_telepresence_serve_rejects_cleanly(tmp_path, capsys):
                                         ("telepresence", "tele_R_strings")])
 def test_console_command_rejects_cleanly(boards, recon, tmp_path, tool, name):
     from workbench.cli import telepresence
+    from workbench.telepresence import measure
 
     if tool == "calibrate":
         _, _, _, args, code, words = CALIB[name]
@@ -148,7 +149,7 @@ def test_console_command_rejects_cleanly(boards, recon, tmp_path, tool, name):
             tmp_path / "out" / "calib.json", ("calib.json",)
     else:
         _, _, _, code, words = TELE[name]
-        args, src, out, results = [], make_tele_case(tmp_path, recon, name), tmp_path / "out", telepresence.RESULT_FILES
+        args, src, out, results = [], make_tele_case(tmp_path, recon, name), tmp_path / "out", measure.RESULT_FILES
         dest = out
     r = subprocess.run([sys.executable, "-m", "workbench.cli", tool, str(src), "--out", str(dest), *args],
                        capture_output=True, text=True, timeout=120)

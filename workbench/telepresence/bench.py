@@ -1,5 +1,6 @@
 """How many viewers the live telepresence server serves at full frame rate, and its CPU per viewer
-(``pipelines/bench_server.py`` prints :func:`benchmark`'s rows).
+(:func:`benchmark`; ``pipelines/bench_server.py`` prints its rows), and a browser's latency
+(:func:`browser_latency`, ``pipelines/telepresence.py --browser-latency``).
 
 The server (``workbench.telepresence.server.LiveServer``, the scripted stream at 25 fps, a
 20 KB avatar) runs in its own process; the viewers are WebSocket clients with the page's Origin

@@ -54,6 +54,8 @@ def ue_bits(u: int, k: int) -> int:
 
 
 class BitWriter:
+    """Bits written most significant first; :meth:`getvalue` pads with zeros to a byte."""
+
     def __init__(self):
         self._bits: list[str] = []
 
@@ -77,6 +79,8 @@ class BitWriter:
 
 
 class BitReader:
+    """Bits of ``data`` read back; :class:`CodecError` naming ``what`` when they run out."""
+
     def __init__(self, data: bytes, what: str):
         self._s = "".join(format(b, "08b") for b in data)
         self._pos = 0
