@@ -6,7 +6,7 @@ The reconstruct folder is read by ``workbench.affect.library.read_fitted_face`` 
 face.ply / face.obj) and :func:`read_face_texture` (face_texture.png), every file through
 :mod:`workbench.io`.
 
-:func:`run` plays the scripted animation (``workbench.telepresence.animation.SCRIPT``: every emotion
+:func:`measure_telepresence` plays the scripted animation (``workbench.telepresence.animation.SCRIPT``: every emotion
 and three blends, 11.4 s at 25 fps, with head motion), or the animation tracked from the sender's
 video (:func:`track_sender`), and writes into the output folder: ``avatar.wbav`` (the package),
 ``stream.wbes`` (the emotion stream file), ``video.webm`` (the same animation rendered offscreen, VP9;
@@ -90,7 +90,6 @@ def _uncoded_frames(face, animation) -> np.ndarray:
 
 
 def _decoded_frames(model, avatar, config, values) -> np.ndarray:
-
     w, pose = dequantize(config, values)
     return np.stack([animate(model, avatar.vertices_mm, w[i], None if pose is None else pose[i])
                      for i in range(len(values))])
@@ -99,7 +98,6 @@ def _decoded_frames(model, avatar, config, values) -> np.ndarray:
 def _shown(model, neutral_mm, config=None, values_row=None) -> np.ndarray:
     """The vertices the receiver shows for one frame: the displayed avatar (lips closed at
     neutral, mouth interior, eyes, folds) where the template has one, else the 468 decoded ones."""
-
     if values_row is None:
         w, pose = np.zeros(len(EMOTIONS)), None
     else:
@@ -281,7 +279,7 @@ def _measure(rdir: Path, out: Path, avatar_cfg, stream_cfg, video_crf, latency_s
     (out / AVATAR_FILE).write_bytes(package)
     (out / STREAM_FILE).write_bytes(stream)
     io.write_text(out / "viewer.html", viewer_html(model, live=False, avatar=package, stream=stream,
-                                                      title=f"Telepresence viewer: {face.name} (offline)"))
+                                                   title=f"Telepresence viewer: {face.name} (offline)"))
 
     latency = {"ran": False, "reason": "not requested (--browser-latency SECONDS)"}
     if latency_s > 0:
