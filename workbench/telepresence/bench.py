@@ -326,7 +326,7 @@ def measure(n_viewers: int, seconds: float, client_procs: int, tmp: Path) -> dic
                 a, ta = srv.stats(), now
             if now <= end_at:
                 b, tb = srv.stats(), now
-            time.sleep(1.0)
+            time.sleep(min(1.0, seconds / 4))       # >= 2 samples in the window, also at --seconds 1
         results = [json.loads(p.communicate(timeout=seconds + warmup_s + 120)[0]) for p in procs]
         sends.update(dict(srv.recent_frames()))           # the frames of the last second, before they age out
         errors = srv.stderr()
