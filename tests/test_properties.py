@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from workbench.fit.alignment import horn_similarity
-from workbench.stereo.matching import _eight_point, _hartley_T, sampson_error
+from workbench.stereo.epipolar import _eight_point, _hartley_T, sampson_error
 from workbench.surface import quality
 from workbench.types import StageError
 

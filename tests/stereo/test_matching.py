@@ -1,8 +1,8 @@
-"""Tests of workbench.stereo.matching."""
+"""Tests of workbench.stereo.matching, .epipolar and .affine."""
 import numpy as np
 import pytest
 
-from workbench.stereo import matching
+from workbench.stereo import affine, epipolar, matching
 from workbench.types import StageError
 
 
@@ -71,7 +71,7 @@ def _two_views(n=300, seed=0, planar=False, noise_px=0.0):
 def test_fundamental_ransac_with_outliers():
     uv_l, uv_r, K, R, t = _two_views(noise_px=0.2)
     uv_r[:30] += np.random.default_rng(3).uniform(-40, 40, (30, 2))
-    v = matching.verify_matches(uv_l, uv_r, False)
+    v = epipolar.verify_matches(uv_l, uv_r, False)
     assert v.check == "fundamental-ransac" and v.F.shape == (3, 3)
     assert v.inlier[30:].mean() > 0.95 and v.inlier[:30].mean() < 0.2
 
@@ -80,23 +80,23 @@ def test_rectified_rows():
     uv_l = np.array([[100.0 + 10 * i, 50.0 + 7 * (i % 5)] for i in range(12)])
     uv_r = uv_l - [30.0, 0.0]
     uv_r[3, 1] += 5
-    v = matching.verify_matches(uv_l, uv_r, True)
+    v = epipolar.verify_matches(uv_l, uv_r, True)
     assert v.F is None and not v.inlier[3] and v.inlier.sum() == 11
 
 
 def test_too_few_matches():
     with pytest.raises(StageError, match="need >= 8"):
-        matching.verify_matches(np.zeros((5, 2)), np.zeros((5, 2)), True)
+        epipolar.verify_matches(np.zeros((5, 2)), np.zeros((5, 2)), True)
     uv_l = np.array([[100.0 + 10 * i, 50.0] for i in range(12)])
     uv_r = uv_l + [0.0, 9.0]  # every match breaks the row rule
     with pytest.raises(StageError, match="0 verified matches"):
-        matching.verify_matches(uv_l, uv_r, True)
+        epipolar.verify_matches(uv_l, uv_r, True)
 
 
 def test_planar_scene_is_degenerate():
     uv_l, uv_r, *_ = _two_views(planar=True, noise_px=0.1)
     with pytest.raises(StageError, match="degenerate"):
-        matching.verify_matches(uv_l, uv_r, False)
+        epipolar.verify_matches(uv_l, uv_r, False)
 
 
 def test_pure_rotation_is_degenerate():
@@ -108,7 +108,7 @@ def test_pure_rotation_is_degenerate():
     R = Rotation.from_euler("y", -10, degrees=True).as_matrix()
     xl, xr = X @ K.T, (X @ R.T) @ K.T
     with pytest.raises(StageError, match="degenerate"):
-        matching.verify_matches(xl[:, :2] / xl[:, 2:], xr[:, :2] / xr[:, 2:], False)
+        epipolar.verify_matches(xl[:, :2] / xl[:, 2:], xr[:, :2] / xr[:, 2:], False)
 
 
 # ------------------------------------------------------------------ affine refinement
@@ -136,15 +136,15 @@ def test_local_affines_and_prediction_recover_an_affine_map():
     rng = np.random.default_rng(1)
     uv_l = rng.uniform(0, 300, (60, 2))
     uv_r = uv_l @ A.T + b
-    M = matching.local_affines(uv_l, uv_r, 12)
+    M = affine.local_affines(uv_l, uv_r, 12)
     np.testing.assert_allclose(M, np.broadcast_to(A, M.shape), atol=1e-9)
     q = rng.uniform(50, 250, (5, 2))
-    pred, M2, gap = matching.predict_right(q, uv_l, uv_r, 12)
+    pred, M2, gap = affine.predict_right(q, uv_l, uv_r, 12)
     np.testing.assert_allclose(pred, q @ A.T + b, atol=1e-6)
     assert np.all(gap > 0)
     # collinear neighbours leave the local affine undetermined: identity, not garbage
     line = np.c_[np.arange(20.0), np.zeros(20)]
-    np.testing.assert_allclose(matching.local_affines(line, line + 5, 6), np.broadcast_to(np.eye(2), (20, 2, 2)))
+    np.testing.assert_allclose(affine.local_affines(line, line + 5, 6), np.broadcast_to(np.eye(2), (20, 2, 2)))
 
 
 def test_refine_affine_removes_the_foreshortening_bias_of_square_patches():
@@ -155,8 +155,8 @@ def test_refine_affine_removes_the_foreshortening_bias_of_square_patches():
     uv_l = rng.uniform(60, 180, (40, 2))
     truth = uv_l @ A.T + b
     start = truth + rng.uniform(-1.2, 1.2, truth.shape)  # off by up to 1.2 px
-    warped, c_w = matching.refine_affine(left, right, uv_l, start, np.broadcast_to(A, (40, 2, 2)), False)
-    square, c_s = matching.refine_affine(left, right, uv_l, start, np.broadcast_to(np.eye(2), (40, 2, 2)), False)
+    warped, c_w = affine.refine_affine(left, right, uv_l, start, np.broadcast_to(A, (40, 2, 2)), False)
+    square, c_s = affine.refine_affine(left, right, uv_l, start, np.broadcast_to(np.eye(2), (40, 2, 2)), False)
     e_w = np.linalg.norm(warped - truth, axis=1)
     e_s = np.linalg.norm(square - truth, axis=1)
     assert np.median(e_w) < 0.05 and e_w.max() < 0.2, (np.median(e_w), e_w.max())
@@ -170,7 +170,7 @@ def test_refine_affine_on_rectified_pairs_moves_along_rows_only():
     uv_l = np.array([[100.0, 80.0], [150.0, 120.0], [200.0, 90.0]])
     truth = uv_l @ A.T + b
     start = truth + [[0.9, 0.0], [-0.7, 0.0], [0.4, 0.0]]
-    out, _ = matching.refine_affine(left, right, uv_l, start, np.broadcast_to(A, (3, 2, 2)), True)
+    out, _ = affine.refine_affine(left, right, uv_l, start, np.broadcast_to(A, (3, 2, 2)), True)
     np.testing.assert_array_equal(out[:, 1], start[:, 1])
     assert np.abs(out[:, 0] - truth[:, 0]).max() < 0.1
 
@@ -182,9 +182,9 @@ def test_warped_ncc_peaks_at_the_true_position_and_checks_shapes():
     truth = uv_l @ A.T + b
     steps = np.arange(-3, 4, dtype=float)
     cand = truth[None] + steps[:, None, None] * np.array([1.0, 0.0])
-    c = matching.warped_ncc(left, right, uv_l, cand, np.broadcast_to(A, (2, 2, 2)))
+    c = affine.warped_ncc(left, right, uv_l, cand, np.broadcast_to(A, (2, 2, 2)))
     assert c.shape == (7, 2)
     assert np.all(np.argmax(c, axis=0) == 3) and np.all(c[3] > 0.99)
-    np.testing.assert_allclose(matching.warped_ncc(left, right, uv_l, truth, np.broadcast_to(A, (2, 2, 2))), c[3])
+    np.testing.assert_allclose(affine.warped_ncc(left, right, uv_l, truth, np.broadcast_to(A, (2, 2, 2))), c[3])
     with pytest.raises(ValueError, match="uv_right_px must be"):
-        matching.warped_ncc(left, right, uv_l, np.zeros((3, 2)), np.broadcast_to(A, (2, 2, 2)))
+        affine.warped_ncc(left, right, uv_l, np.zeros((3, 2)), np.broadcast_to(A, (2, 2, 2)))

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from workbench import io
-from workbench.stereo import depth, matching
+from workbench.stereo import depth, epipolar, matching
 from workbench.stereo import two_view as stereo
 from workbench.types import StageError
 
@@ -52,7 +52,7 @@ def test_general_round_trip_recovers_motion():
     R = Rotation.from_euler("xyz", [1.0, -17.0, 0.5], degrees=True).as_matrix()
     t = np.array([-186.0, 1.1, 25.0])
     uv_l, uv_r = _project(X, K, np.eye(3), np.zeros(3)), _project(X, K_r, R, t)
-    ver = matching.verify_matches(uv_l, uv_r, False)
+    ver = epipolar.verify_matches(uv_l, uv_r, False)
     R_e, t_e, _ = depth.pose_from_F(ver.F, K, K_r, uv_l, uv_r)
     R_e, t_e, _ = depth.refine_pose(R_e, t_e, K, K_r, uv_l, uv_r)
     rot_err = np.degrees(Rotation.from_matrix(R_e @ R.T).magnitude())

@@ -16,7 +16,7 @@ the two views' points to be one surface point: a disparity error of 1 px is ~4 m
 3. ``refine="stereo"``: matches each key point's left patch into the right view and back by
    NCC of affinely warped patches (the local affine from the two meshes around the point),
    a search along the row on rectified rigs and in 2-D on general ones, then sub-pixel
-   Gauss-Newton (:func:`workbench.stereo.matching.refine_affine`); the left point becomes the mean of
+   Gauss-Newton (:func:`workbench.stereo.affine.refine_affine`); the left point becomes the mean of
    the left detection and the back-match of the right one, and the right point its match.
    The in-plane error of the two detections is averaged and the disparity comes from the
    images, not from two independent guesses.
@@ -175,7 +175,7 @@ def _key_indices() -> np.ndarray:
 def _match(gray_a, gray_b, p_a, mesh_a, mesh_b, rectified, config):
     """Best match in view b of point p_a of view a: (p_b (2,), ncc) by warped-patch NCC search
     around the meshes' local-affine prediction, then sub-pixel refinement."""
-    from workbench.stereo.matching import predict_right, refine_affine, warped_ncc
+    from workbench.stereo.affine import predict_right, refine_affine, warped_ncc
 
     q = p_a[None]
     pred, M, _ = predict_right(q, mesh_a, mesh_b, k=config.neighbours)

@@ -17,13 +17,15 @@ _EXPORTS = {
     "METHODS": "matching",
     "Matches": "matching",
     "MatchingConfig": "matching",
-    "Verification": "matching",
-    "local_affines": "matching",
     "match_corners": "matching",
-    "predict_right": "matching",
-    "refine_affine": "matching",
-    "verify_matches": "matching",
-    "warped_ncc": "matching",
+    # epipolar (verification)
+    "Verification": "epipolar",
+    "verify_matches": "epipolar",
+    # affine (refinement, guided matching)
+    "local_affines": "affine",
+    "predict_right": "affine",
+    "refine_affine": "affine",
+    "warped_ncc": "affine",
     # segmentation
     "DEFAULT_SKIN_MODEL": "segmentation",
     "SegmentationConfig": "segmentation",

@@ -10,7 +10,7 @@ So after the corners are matched and the two-view geometry is known, the working
 rectified with that geometry, OpenCV's semi-global matcher (``StereoSGBM``) gives a disparity
 for every pixel of the face mask, and on a grid of pixels farther than ``gap_px`` from every
 corner match that disparity starts the same affine-warped NCC refinement the corners get
-(:func:`workbench.stereo.matching.refine_affine`). A fill point is kept when its refined
+(:func:`workbench.stereo.affine.refine_affine`). A fill point is kept when its refined
 correlation reaches ``min_ncc``; it is triangulated by the corners' depth code, in the same
 frame and units as :class:`workbench.stereo.two_view.SparseResult`'s points.
 
@@ -129,7 +129,8 @@ def fill_points(sparse, config: FillConfig = FillConfig(), matching=None) -> Fil
     import cv2
     from scipy.spatial import cKDTree
 
-    from workbench.stereo.matching import MatchingConfig, predict_right, refine_affine
+    from workbench.stereo.affine import predict_right, refine_affine
+    from workbench.stereo.matching import MatchingConfig
     from workbench.stereo.depth import triangulate
 
     t0 = time.perf_counter()
@@ -211,7 +212,7 @@ def fill_points(sparse, config: FillConfig = FillConfig(), matching=None) -> Fil
     ref, ncc = refine_affine(gray_l, gray_r, q, start, M, rectified, window_px=matching.affine_window_px)
     good = ncc >= config.min_ncc
     if not rectified and sparse.F is not None:
-        from workbench.stereo.matching import sampson_error
+        from workbench.stereo.epipolar import sampson_error
 
         one = np.ones((len(q), 1))
         good &= sampson_error(sparse.F[None], np.c_[q, one], np.c_[ref, one])[0] <= matching.sampson_px

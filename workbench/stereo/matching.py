@@ -1,4 +1,4 @@
-"""Corner matching between the two views, and geometric verification (paper §2.3).
+"""Corner matching between the two views (paper §2.3).
 
 Two matchers, chosen by ``MatchingConfig.method``:
 
@@ -33,25 +33,8 @@ and is what makes 500 × 500 corners fast. When gating leaves one block larger t
 ``W`` (``ncc_window_px``, 11): large enough to be distinctive on skin texture, small enough
 that the 10-20° foreshortening between general views changes a patch little.
 
-Verification, :func:`verify_matches`, for both matchers: rectified pairs keep matches with
-``|v_l - v_r| ≤ row_tolerance_px`` and positive disparity; general pairs fit ``F`` with
-Hartley's normalised 8-point algorithm inside RANSAC (all hypotheses solved as one
-batched SVD) scored by the Sampson error, refined on the inliers. Both then drop matches
-whose displacement disagrees with the median of their nearest matched neighbours
-(``smooth_tolerance_px``), which catches wrong matches that happen to satisfy the
-epipolar constraint. A fit that a homography explains as well (planar scene or pure
-rotation) is rejected.
-
-After verification (:mod:`workbench.stereo.two_view`, both matchers): each verified right position is
-refined by Gauss-Newton on the NCC of a left patch warped by the local affine of the
-neighbouring matches (:func:`refine_affine`): square patches are biased by the foreshortening
-between general views (median error 0.35 -> 0.12 px on the dev general rigs, relaxation). Then guided
-matching: each left corner that no verified match uses gets a right position predicted by that
-local affine (:func:`predict_right`); the warped NCC is searched along the epipolar line within
-±4 px of it (:func:`warped_ncc`), the peak must beat every peak 2 px or more away by 0.02
-(neighbours mispredict across the nose ridge, where a near false peak is common), is refined
-the same way and kept at NCC >= 0.85; the union is verified again (rows or F, and
-displacement consistency).
+Verification (:mod:`workbench.stereo.epipolar`) and the affine refinement after it
+(:mod:`workbench.stereo.affine`) are the next steps.
 
 References
 ----------
@@ -59,7 +42,6 @@ M. Pilu, "A direct method for stereo correspondence based on singular value
 decomposition", CVPR 1997.
 Z. Zhang, R. Deriche, O. Faugeras, Q.-T. Luong, "A robust technique for matching two
 uncalibrated images through the recovery of the unknown epipolar geometry", AI 78, 1995.
-R. Hartley, "In defense of the eight-point algorithm", PAMI 19(6), 1997.
 """
 from __future__ import annotations
 
@@ -68,10 +50,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench import _checks
-from workbench.types import StageError
 
-__all__ = ["METHODS", "MatchingConfig", "Matches", "Verification", "match_corners", "verify_matches",
-           "local_affines", "refine_affine", "predict_right", "warped_ncc"]
+__all__ = ["METHODS", "MatchingConfig", "Matches", "match_corners", "patch_vectors"]
 
 METHODS = ("svd", "relaxation", "sift")
 """Matchers. ``"sift"`` is the reference baseline (OpenCV SIFT + Lowe's ratio test), not
@@ -80,7 +60,7 @@ part of the paper's method; it brings its own keypoints (see :func:`workbench.st
 
 @dataclass(frozen=True)
 class MatchingConfig:
-    """Settings of :func:`match_corners` and :func:`verify_matches`.
+    """Settings of :func:`match_corners` and :func:`workbench.stereo.epipolar.verify_matches`.
 
     method             : one of :data:`METHODS`
     ncc_window_px      : W of the W×W correlation patch; odd (11)
@@ -109,7 +89,7 @@ class MatchingConfig:
     min_matches        : fewer verified matches raise StageError (8)
     affine_refine      : after verification, refine each right position by Gauss-Newton on
                          the NCC of a patch warped by the local affine of its neighbouring
-                         matches (:func:`refine_affine`), then verify again (True)
+                         matches (:func:`workbench.stereo.affine.refine_affine`), then verify again (True)
     affine_window_px   : W of that patch; odd (11)
     affine_neighbours  : matches used for each local affine (12)
     densify            : after that, left corners left unmatched get a right position
@@ -197,36 +177,10 @@ class Matches:
         _checks.set_readonly(self, "uv_right_refined_px", (m, 2))
 
 
-@dataclass(frozen=True, eq=False)
-class Verification:
-    """Result of :func:`verify_matches`.
-
-    inlier       : (m,) bool, the match passed every check
-    error_px     : (m,) float64, |v_l - v_r| (rectified) or Sampson distance (general), px
-    F            : (3, 3) float64 fundamental matrix (x_rᵀ F x_l = 0, pixels), unit Frobenius
-                   norm; None for rectified pairs
-    check        : "rectified-rows" or "fundamental-ransac"
-    counts       : matches left after each check, in order
-    """
-
-    inlier: np.ndarray
-    error_px: np.ndarray
-    F: np.ndarray | None
-    check: str
-    counts: dict
-
-    def __post_init__(self):
-        m = len(self.inlier)
-        _checks.set_readonly(self, "inlier", (m,), bool)
-        _checks.set_readonly(self, "error_px", (m,))
-        if self.F is not None:
-            _checks.set_readonly(self, "F", (3, 3))
-
-
 # ----------------------------------------------------------------------------- patches, NCC
 
 
-def _patch_vectors(gray: np.ndarray, uv: np.ndarray, w: int) -> np.ndarray:
+def patch_vectors(gray: np.ndarray, uv: np.ndarray, w: int) -> np.ndarray:
     """(n, w*w) float32 zero-mean unit-norm patches sampled bilinearly at sub-pixel ``uv``."""
     import cv2
 
@@ -250,7 +204,7 @@ def _gated_affinity(gray_l, gray_r, uv_l, uv_r, shift, rectified, F, cfg):
     """
     from scipy.spatial import cKDTree
 
-    C = (_patch_vectors(gray_l, uv_l, cfg.ncc_window_px) @ _patch_vectors(gray_r, uv_r, cfg.ncc_window_px).T)
+    C = (patch_vectors(gray_l, uv_l, cfg.ncc_window_px) @ patch_vectors(gray_r, uv_r, cfg.ncc_window_px).T)
     C = C.astype(np.float64)  # (n_l, n_r)
     pred = uv_l + np.asarray(shift, np.float64)[None]  # (n_l, 2)
     r_max = cfg.gate_sigmas * cfg.sigma_px
@@ -488,7 +442,7 @@ def _ncc_grid(gray: np.ndarray, start: np.ndarray, A: np.ndarray, w: int, rad_u:
 
     One (w + 2 rad_v) x (w + 2 rad_u) window is sampled per match instead of one patch per
     offset; patch sums come from integral images of the window (float64), so
-    ``C = (A . S - mean(S) sum(A)) / max(|S - mean(S)|, 1e-3)`` as in :func:`_patch_vectors`.
+    ``C = (A . S - mean(S) sum(A)) / max(|S - mean(S)|, 1e-3)`` as in :func:`patch_vectors`.
     """
     import cv2
 
@@ -532,13 +486,13 @@ def _refine_right(gray_l, gray_r, uv_l, uv_r, rectified, cfg):
     if rad <= 0 or m == 0:
         return uv_r.copy(), np.full(m, np.nan)
     w = cfg.ncc_window_px
-    A = _patch_vectors(gray_l, uv_l, w)  # (m, w*w)
+    A = patch_vectors(gray_l, uv_l, w)  # (m, w*w)
     offs = np.arange(-rad, rad + 1, dtype=np.float64)
     start = uv_r.copy()
     if rectified:
         start[:, 1] = uv_l[:, 1]
         pos = start[:, None, :] + np.stack([offs, np.zeros_like(offs)], axis=1)[None]  # (m, k, 2)
-        B = _patch_vectors(gray_r, pos.reshape(-1, 2), w).reshape(m, len(offs), -1)
+        B = patch_vectors(gray_r, pos.reshape(-1, 2), w).reshape(m, len(offs), -1)
         c = np.einsum("md,mkd->mk", A, B)  # (m, k)
     else:
         # a (k, k) grid: one shared window per match is several times cheaper than k*k patches
@@ -573,335 +527,3 @@ def _parabola(c: np.ndarray, best: np.ndarray) -> np.ndarray:
     off = np.clip(off + (i - best), -0.5, 0.5)
     off[(best == 0) | (best == k - 1)] = 0.0  # peak on the border of the search grid: no fit
     return off
-
-
-# ----------------------------------------------------------------------------- verification
-
-
-def _hartley_T(uv: np.ndarray) -> np.ndarray:
-    c = uv.mean(axis=0)
-    s = np.sqrt(2) / max(np.mean(np.linalg.norm(uv - c, axis=1)), 1e-12)
-    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
-
-
-def _eight_point(xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
-    """Batched 8-point on normalised homogeneous points: xl, xr (N, k, 3) -> F (N, 3, 3) rank 2."""
-    A = (xr[:, :, :, None] * xl[:, :, None, :]).reshape(xl.shape[0], xl.shape[1], 9)  # (N, k, 9)
-    if A.shape[1] == 8:
-        # minimal samples: the last column of the complete QR of Aᵀ (9, 8) is orthogonal to
-        # the eight rows of A, i.e. the null vector; several times cheaper than a batched SVD
-        F = np.linalg.qr(A.transpose(0, 2, 1), mode="complete")[0][:, :, -1].reshape(-1, 3, 3)
-    else:
-        # least squares on k > 8 points: the smallest right singular vector (U is not needed)
-        F = np.linalg.svd(A, full_matrices=False)[2][:, -1].reshape(-1, 3, 3)
-    U, S, Vt = np.linalg.svd(F)
-    S[:, 2] = 0
-    return U @ (S[:, :, None] * Vt)
-
-
-def _sampson_sq(F: np.ndarray, xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
-    """Squared Sampson distance (N, n), px², of homogeneous pixel points (n, 3) for F (N, 3, 3)."""
-    N, n = len(F), len(xl)
-    # two GEMMs instead of per-hypothesis products: rows of F as one (3N, 3) matrix
-    Fx = (F.reshape(-1, 3) @ xl.T).reshape(N, 3, n)  # (N, 3, n) epipolar lines in the right image
-    Ftx = (F.transpose(0, 2, 1).reshape(-1, 3) @ xr.T).reshape(N, 3, n)  # (N, 3, n) ... in the left
-    num = xr[:, 0] * Fx[:, 0] + xr[:, 1] * Fx[:, 1] + xr[:, 2] * Fx[:, 2]  # (N, n) x_rᵀ F x_l
-    den = Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2
-    return num * num / np.maximum(den, 1e-300)
-
-
-def sampson_error(F: np.ndarray, xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
-    """Sampson distance (N, n), px, of homogeneous pixel points (n, 3) for F (N, 3, 3)."""
-    return np.sqrt(_sampson_sq(F, xl, xr))
-
-
-def _fundamental_ransac(uv_l, uv_r, cfg) -> tuple[np.ndarray, np.ndarray]:
-    n = len(uv_l)
-    Tl, Tr = _hartley_T(uv_l), _hartley_T(uv_r)
-    hl = np.c_[uv_l, np.ones(n)]
-    hr = np.c_[uv_r, np.ones(n)]
-    nl, nr = hl @ Tl.T, hr @ Tr.T
-    rng = np.random.default_rng(cfg.ransac_seed)
-    # every hypothesis is scored: stopping early at the usual confidence picked a different F
-    # on the dev set (svd matcher, subject_02) whose pose failed the cheirality test
-    idx = rng.integers(0, n, (cfg.ransac_hypotheses, 8))  # repeated indices give a poor F, harmless
-    Fn = _eight_point(nl[idx], nr[idx])
-    F = Tr.T @ Fn @ Tl  # (N, 3, 3) in pixels
-    th2 = cfg.sampson_px ** 2
-    err2 = _sampson_sq(F, hl, hr)  # (N, n)
-    # MSAC score: truncated squared error
-    best = int(np.argmin(np.minimum(err2, th2).sum(axis=1)))
-    inl = err2[best] <= th2
-    Fb = F[best]
-    for _ in range(3):  # refit on all inliers
-        if inl.sum() < 8:
-            break
-        Fn = _eight_point(nl[inl][None], nr[inl][None])
-        Fb = (Tr.T @ Fn[0] @ Tl)
-        inl = _sampson_sq(Fb[None], hl, hr)[0] <= th2
-    Fb = Fb / np.linalg.norm(Fb)
-    return Fb, sampson_error(Fb[None], hl, hr)[0]
-
-
-def _smooth(uv_l, uv_r, keep, cfg) -> np.ndarray:
-    """Drop matches whose displacement differs from their neighbours' median displacement."""
-    from scipy.spatial import cKDTree
-
-    idx = np.flatnonzero(keep)
-    k = min(cfg.smooth_neighbours, len(idx) - 1)
-    if k < 3:
-        return keep
-    disp = uv_r[idx] - uv_l[idx]  # (m, 2)
-    _, nb = cKDTree(uv_l[idx]).query(uv_l[idx], k + 1)
-    med = np.median(disp[nb[:, 1:]], axis=1)  # (m, 2), the match itself excluded
-    out = keep.copy()
-    out[idx] = np.linalg.norm(disp - med, axis=1) <= cfg.smooth_tolerance_px
-    return out
-
-
-def verify_matches(uv_left_px: np.ndarray, uv_right_px: np.ndarray, rectified: bool,
-                   config: MatchingConfig | None = None) -> Verification:
-    """Geometric verification of matched pixel pairs.
-
-    Parameters
-    ----------
-    uv_left_px, uv_right_px : (m, 2) float64
-        Matched positions, pixels; row k of each is one match.
-    rectified : bool
-        True: row constraint (and positive disparity). False: RANSAC fundamental matrix.
-    config : MatchingConfig, optional
-
-    Returns
-    -------
-    Verification
-
-    Raises
-    ------
-    ValueError
-        The two arrays differ in shape.
-    StageError
-        Fewer than ``min_matches`` matches survive, or (general pairs) a homography
-        explains the inliers as well as F does (planar scene or pure rotation).
-
-    Examples
-    --------
-    >>> uv_l = np.array([[100.0 + 10 * i, 50.0 + 7 * (i % 5)] for i in range(12)])
-    >>> uv_r = uv_l - [30.0, 0.0]; uv_r[3, 1] += 5                    # one breaks the row rule
-    >>> v = verify_matches(uv_l, uv_r, True)
-    >>> int(v.inlier.sum()), bool(v.inlier[3])
-    (11, False)
-    """
-    config = config or MatchingConfig()
-    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
-    m = len(uv_l)
-    if m < config.min_matches:
-        raise StageError("matching", f"{m} putative matches, need >= {config.min_matches} to verify; "
-                         "detect more corners (corners.max_corners, corners.quality_level) or lower matching.min_ncc")
-    counts = {"putative": m}
-    if rectified:
-        err = np.abs(uv_l[:, 1] - uv_r[:, 1])
-        keep = (err <= config.row_tolerance_px) & (uv_l[:, 0] - uv_r[:, 0] > 0)
-        counts["row_constraint"] = int(keep.sum())
-        F, check = None, "rectified-rows"
-    else:
-        F, err = _fundamental_ransac(uv_l, uv_r, config)
-        keep = err <= config.sampson_px
-        counts["fundamental_ransac"] = int(keep.sum())
-        check = "fundamental-ransac"
-    keep = _smooth(uv_l, uv_r, keep, config)
-    counts["displacement_consistency"] = int(keep.sum())
-    if keep.sum() < config.min_matches:
-        raise StageError("matching", f"{int(keep.sum())} verified matches ({counts}), need >= {config.min_matches}; "
-                         f"check the rig type, or loosen matching.row_tolerance_px ({config.row_tolerance_px}) / "
-                         f"matching.sampson_px ({config.sampson_px})")
-    if not rectified:
-        _check_not_degenerate(uv_l[keep], uv_r[keep], config)
-    return Verification(keep, err, F, check, counts)
-
-
-def _check_not_degenerate(uv_l, uv_r, cfg) -> None:
-    import cv2
-
-    # a homography explaining >= homography_ratio of the points is found by a 4-point sample
-    # of its inliers; draw enough for that at 1 - 1e-6 confidence (OpenCV stops earlier when
-    # it finds one), not OpenCV's default 2000 (which a non-planar face always exhausts)
-    iters = int(np.ceil(np.log(1e-6) / np.log1p(-min(cfg.homography_ratio, 0.999) ** 4)))
-    H, mask = cv2.findHomography(uv_l, uv_r, cv2.RANSAC, 2.0 * cfg.sampson_px, maxIters=4 * max(iters, 10))
-    n_h = 0 if mask is None else int(mask.sum())
-    if n_h >= cfg.homography_ratio * len(uv_l):
-        raise StageError(
-            "matching",
-            f"degenerate geometry: a homography explains {n_h} of the {len(uv_l)} F inliers "
-            f"(>= {cfg.homography_ratio:.0%}), so the scene is planar or the camera only rotated and F, R, T "
-            "are not determined; move the second camera sideways (a baseline of >= 10 % of the distance)",
-        )
-
-
-# ----------------------------------------------------------------------------- affine refinement
-
-
-def _neighbour_affines(q, uv_l, uv_r, k, leave_one_out):
-    """Least-squares affines ``uv_r ≈ M (uv_l - ml) + mr`` over the k nearest matches of each
-    query (left image). Returns M (q, 2, 2), ml, mr (q, 2) and the distance to the nearest
-    match (q,); M is the identity where the neighbours are fewer than 4 or nearly collinear."""
-    from scipy.spatial import cKDTree
-
-    n_q = len(q)
-    M = np.broadcast_to(np.eye(2), (n_q, 2, 2)).copy()
-    kk = min(k + 1 if leave_one_out else k, len(uv_l))
-    if n_q == 0 or kk - leave_one_out < 4:
-        return M, np.asarray(q, float).copy(), np.asarray(q, float).copy(), np.full(n_q, np.inf)
-    d, nb = cKDTree(uv_l).query(q, kk)  # (q, kk)
-    if leave_one_out:
-        d, nb = d[:, 1:], nb[:, 1:]  # the first is the match itself
-    ml, mr = uv_l[nb].mean(axis=1), uv_r[nb].mean(axis=1)  # (q, 2)
-    X, Y = uv_l[nb] - ml[:, None], uv_r[nb] - mr[:, None]
-    XtX = np.einsum("mki,mkj->mij", X, X)  # (q, 2, 2)
-    ev = np.linalg.eigvalsh(XtX)  # ascending
-    ok = ev[:, 0] > 1e-3 * np.maximum(ev[:, 1], 1e-12) * nb.shape[1]
-    M[ok] = np.linalg.solve(XtX[ok], np.einsum("mki,mkj->mij", X[ok], Y[ok])).transpose(0, 2, 1)
-    return M, ml, mr, d[:, 0]
-
-
-def local_affines(uv_left_px: np.ndarray, uv_right_px: np.ndarray, k: int = 12) -> np.ndarray:
-    """(m, 2, 2) local Jacobians of the left -> right map, from each match's k nearest matches.
-
-    ``uv_r ≈ M_i (uv_l - uv_l_i) + c`` fitted by least squares over the neighbours of match i
-    (itself included) in the left image; M_i is the identity where the neighbours are fewer
-    than 4 or nearly collinear.
-    """
-    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
-    return _neighbour_affines(uv_l, uv_l, uv_r, k, False)[0]
-
-
-def refine_affine(
-    gray_left: np.ndarray,
-    gray_right: np.ndarray,
-    uv_left_px: np.ndarray,
-    uv_right_px: np.ndarray,
-    affines: np.ndarray,
-    rectified: bool,
-    window_px: int = 11,
-    iterations: int = 6,
-    max_shift_px: float = 2.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel right positions by Gauss-Newton on the NCC of affinely warped patches.
-
-    The left W×W patch around ``uv_l`` is compared with the right image sampled at
-    ``uv_r + M (offsets)``, M the local affine (:func:`local_affines`), so that the
-    foreshortening between general views does not bias the peak as a square patch does.
-    Only the translation is solved (along u alone on rectified pairs, where rows are equal).
-    A match keeps its input position when the refinement moves it farther than
-    ``max_shift_px`` or lowers its correlation.
-
-    Returns
-    -------
-    uv_right_px : (m, 2) float64, refined
-    ncc : (m,) float64, correlation of the warped patches at the returned positions
-    """
-    import cv2
-
-    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    uv_r0 = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
-    M = _checks.as_array(affines, "affines", (len(uv_l), 2, 2))
-    m = len(uv_l)
-    if m == 0:
-        return uv_r0.copy(), np.zeros(0)
-    L = _patch_vectors(gray_left, uv_l, window_px)  # (m, P) float32, zero-mean unit-norm
-    gr = gray_right.astype(np.float32)
-    # image and its gradients as one 3-channel image: one remap samples all three
-    stack = cv2.merge([gr, cv2.Sobel(gr, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8),
-                       cv2.Sobel(gr, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)])
-    warped = _warped_grid(M, window_px)  # (m, P, 2)
-
-    def step_at(t):
-        q = t.astype(np.float32)[:, None, :] + warped  # (m, P, 2)
-        S = cv2.remap(stack, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)  # (m, P, 3)
-        Rn, nR = _unit_rows(S[..., 0])
-        Gx = S[..., 1] - S[..., 1].mean(axis=1, keepdims=True)
-        Gy = S[..., 2] - S[..., 2].mean(axis=1, keepdims=True)
-        # d(Rn)/dt: the gradient, made orthogonal to Rn (the normalisation) and scaled by 1/|Rc|
-        Jx = (Gx - Rn * (Rn * Gx).sum(axis=1, keepdims=True)) / nR
-        Jy = (Gy - Rn * (Rn * Gy).sum(axis=1, keepdims=True)) / nR
-        e = Rn - L
-        bx, by = (Jx * e).sum(axis=1), (Jy * e).sum(axis=1)
-        hxx, hxy, hyy = (Jx * Jx).sum(axis=1), (Jx * Jy).sum(axis=1), (Jy * Jy).sum(axis=1)
-        step = np.zeros((m, 2))
-        if rectified:
-            step[:, 0] = -bx / np.maximum(hxx, 1e-12)
-        else:
-            det = np.maximum(hxx * hyy - hxy * hxy, 1e-12)
-            step[:, 0] = -(hyy * bx - hxy * by) / det
-            step[:, 1] = -(hxx * by - hxy * bx) / det
-        return step
-
-    t = uv_r0.copy()
-    for _ in range(iterations):
-        step = step_at(t)
-        n = np.linalg.norm(step, axis=1, keepdims=True)
-        t = t + step * np.minimum(1.0, 0.5 / np.maximum(n, 1e-12))  # at most 0.5 px a step
-    c0, c1 = warped_ncc(gray_left, gray_right, uv_l, np.stack([uv_r0, t]), M, window_px)
-    keep = (np.linalg.norm(t - uv_r0, axis=1) <= max_shift_px) & (c1 >= c0)
-    out = np.where(keep[:, None], t, uv_r0)
-    return out, np.where(keep, c1, c0)
-
-
-def predict_right(uv_query_px: np.ndarray, uv_left_px: np.ndarray, uv_right_px: np.ndarray,
-                  k: int = 12, leave_one_out: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Predict the right positions of left pixels from the local affine of nearby matches.
-
-    ``leave_one_out``: the queries are the matches' own left pixels, and each is predicted
-    from its neighbours without itself.
-
-    Returns ``pred (q, 2)``, ``M (q, 2, 2)`` (see :func:`local_affines`) and the distance of
-    each query to its nearest match, px (far queries are extrapolations).
-    """
-    q = _checks.as_array(uv_query_px, "uv_query_px", (-1, 2))
-    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    uv_r = _checks.as_array(uv_right_px, "uv_right_px", (len(uv_l), 2))
-    M, ml, mr, gap = _neighbour_affines(q, uv_l, uv_r, k, leave_one_out)
-    return mr + np.einsum("mij,mj->mi", M, q - ml), M, gap
-
-
-def warped_ncc(gray_left: np.ndarray, gray_right: np.ndarray, uv_left_px: np.ndarray,
-               uv_right_px: np.ndarray, affines: np.ndarray, window_px: int = 11) -> np.ndarray:
-    """NCC of left patches with affinely warped right patches at one or more positions.
-
-    ``uv_right_px`` is (m, 2) or (k, m, 2) (k candidate positions per match); returns (m,) or
-    (k, m). The warp is that of :func:`refine_affine`.
-    """
-    import cv2
-
-    uv_l = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    pos = np.asarray(uv_right_px, np.float64)
-    single = pos.ndim == 2
-    pos = pos[None] if single else pos
-    if pos.shape[1:] != uv_l.shape:
-        raise ValueError(f"uv_right_px must be (m, 2) or (k, m, 2) with m = {len(uv_l)}; got {np.shape(uv_right_px)}")
-    M = _checks.as_array(affines, "affines", (len(uv_l), 2, 2))
-    warped = _warped_grid(M, window_px)
-    L = _patch_vectors(gray_left, uv_l, window_px)  # (m, P)
-    gr = gray_right.astype(np.float32)
-    out = np.empty(pos.shape[:2])
-    for k, t in enumerate(pos):
-        q = t.astype(np.float32)[:, None, :] + warped
-        R = cv2.remap(gr, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        out[k] = (_unit_rows(R)[0] * L).sum(axis=1)
-    return out[0] if single else out
-
-
-def _warped_grid(M: np.ndarray, window_px: int) -> np.ndarray:
-    """(m, P, 2) float32 offsets of a W×W patch grid mapped by each match's affine M (m, 2, 2)."""
-    off = np.arange(-(window_px // 2), window_px // 2 + 1, dtype=np.float64)
-    ox, oy = np.meshgrid(off, off)
-    # matmul, not einsum: the same two products and one sum per entry, 10x faster
-    return np.matmul(np.stack([ox.ravel(), oy.ravel()], axis=1), M.transpose(0, 2, 1)).astype(np.float32)
-
-
-def _unit_rows(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows made zero-mean and unit-norm (norm floored at 1e-3), and their norms (m, 1)."""
-    Rc = R - R.mean(axis=1, keepdims=True)
-    nR = np.maximum(np.sqrt((Rc * Rc).sum(axis=1, keepdims=True)), 1e-3)
-    return Rc / nR, nR

@@ -2,8 +2,9 @@
 
 :func:`reconstruct_sparse` runs the front half of the method on one capture: skin
 segmentation of both images (:mod:`workbench.stereo.segmentation`), Harris corners in each mask
-(:mod:`workbench.stereo.corners`), SVD or relaxation matching and geometric verification
-(:mod:`workbench.stereo.matching`), then depth:
+(:mod:`workbench.stereo.corners`), SVD or relaxation matching (:mod:`workbench.stereo.matching`),
+geometric verification (:mod:`workbench.stereo.epipolar`), affine refinement
+(:mod:`workbench.stereo.affine`), then depth:
 
 Parallel (rectified, calibrated) rigs
     ``Z = f B / d`` with ``d = u_l - u_r``, ``X = Z (u_l - c_x) / f_x``,
@@ -41,7 +42,9 @@ from workbench.stereo.corners import CornersConfig, detect_corners
 from workbench.stereo.depth import (TwoViewGeometry, depth_paper, depth_parallel, pose_from_F, project, refine_pose,
                                     triangulate, triangulate_linear)
 from workbench.stereo.fill import FillConfig
-from workbench.stereo.matching import MatchingConfig, Verification, local_affines, match_corners, predict_right, refine_affine, verify_matches, warped_ncc
+from workbench.stereo.affine import local_affines, predict_right, refine_affine, warped_ncc
+from workbench.stereo.epipolar import Verification, verify_matches
+from workbench.stereo.matching import MatchingConfig, match_corners
 from workbench.stereo.segmentation import SegmentationConfig, SkinResult, segment_skin
 from workbench.types import StageError
 
