@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 
 from workbench.render import rendering
+from workbench.render.camera import REFERENCE_SIZE_MM, calibrated_camera, view_camera
+from workbench.render.compositing import image_grid, overlay_on_image
+from workbench.render.visibility import visible_surface
 
 
 def _face_like():
@@ -88,7 +91,7 @@ def test_front_view_centre_drawn_corners_background():
         assert res.rgb[y, x].tolist() == [255, 255, 255]
     # fixed framing: 190 mm tall at the reference scale (220 mm = 480 px), within 3 %
     ys, _ = np.nonzero(res.coverage_mask)
-    assert abs((ys.max() - ys.min() + 1) - 190 / rendering.REFERENCE_SIZE_MM * 480) < 0.03 * 415
+    assert abs((ys.max() - ys.min() + 1) - 190 / REFERENCE_SIZE_MM * 480) < 0.03 * 415
 
 
 def test_framing_is_fixed_not_fitted():
@@ -118,8 +121,8 @@ def test_left30_right30_are_mirror_images_in_silhouette():
 def test_left30_shows_subjects_left():
     # a marker on the subject's left (+x) cheek moves toward the image centre in left30
     v, f = _face_like()
-    cam_front = rendering.view_camera("front", (v.min(0) + v.max(0)) / 2, 640, 480)
-    cam_left = rendering.view_camera("left30", (v.min(0) + v.max(0)) / 2, 640, 480)
+    cam_front = view_camera("front", (v.min(0) + v.max(0)) / 2, 640, 480)
+    cam_left = view_camera("left30", (v.min(0) + v.max(0)) / 2, 640, 480)
     p = np.array([[60.0, 0.0, 30.0]])
     assert cam_front.project(p)[0, 0] > 320  # subject's left is on the image's right
     assert abs(cam_left.project(p)[0, 0] - 320) < abs(cam_front.project(p)[0, 0] - 320)
@@ -184,7 +187,7 @@ def test_render_mesh_rejects_bad_input():
 
 
 def test_view_camera_projects_centre_to_image_centre():
-    cam = rendering.view_camera("profile", [10.0, 20.0, 30.0], 641, 481)
+    cam = view_camera("profile", [10.0, 20.0, 30.0], 641, 481)
     np.testing.assert_allclose(cam.project([[10.0, 20.0, 30.0]]), [[320.0, 240.0]], atol=1e-9)
     # profile looks along -x: a point further along +x is nearer, not sideways
     np.testing.assert_allclose(cam.project([[50.0, 20.0, 30.0]]), [[320.0, 240.0]], atol=1e-9)
@@ -200,29 +203,29 @@ def test_overlay_on_image_blends_inside_mask_only():
     ren = np.full((4, 5, 3), 200, np.uint8)
     mask = np.zeros((4, 5), bool)
     mask[1:3, 2:4] = True
-    out = rendering.overlay_on_image(photo, ren, mask, alpha=0.25)
+    out = overlay_on_image(photo, ren, mask, alpha=0.25)
     assert out[1, 2].tolist() == [125, 125, 125]
     assert out[0, 0].tolist() == [100, 100, 100]
-    soft = rendering.overlay_on_image(photo, ren, np.full((4, 5), 0.5), alpha=1.0)
+    soft = overlay_on_image(photo, ren, np.full((4, 5), 0.5), alpha=1.0)
     assert soft[0, 0].tolist() == [150, 150, 150]
     with pytest.raises(ValueError, match=r"mask_or_alpha must have shape \(4, 5\); got \(5, 4\)"):
-        rendering.overlay_on_image(photo, ren, mask.T)
+        overlay_on_image(photo, ren, mask.T)
     with pytest.raises(ValueError, match="alpha must be in"):
-        rendering.overlay_on_image(photo, ren, mask, alpha=1.5)
+        overlay_on_image(photo, ren, mask, alpha=1.5)
 
 
 def test_image_grid_layout_and_labels():
     imgs = [np.full((30, 40, 3), 10 * i, np.uint8) for i in range(5)]
-    g = rendering.image_grid(imgs, cols=3, labels=[f"view {i}" for i in range(5)], pad_px=2)
+    g = image_grid(imgs, cols=3, labels=[f"view {i}" for i in range(5)], pad_px=2)
     assert g.dtype == np.uint8 and g.ndim == 3
     assert g.shape[1] == 3 * 40 + 4 * 2
     assert g.shape[0] > 2 * 30 + 3 * 2  # label strips add height
     # labels drew dark text into the white strips
     assert (g[:, :, 0] < 100).sum() > 20 * 5
     with pytest.raises(ValueError, match="labels must have one entry per image"):
-        rendering.image_grid(imgs, cols=2, labels=["a"])
+        image_grid(imgs, cols=2, labels=["a"])
     with pytest.raises(ValueError, match="cols must be"):
-        rendering.image_grid(imgs, cols=0)
+        image_grid(imgs, cols=0)
 
 
 # ------------------------------------------------------------------ pixel centres and lenses
@@ -260,7 +263,7 @@ def test_lens_distortion_moves_the_render_where_projectpoints_puts_it():
     ideal = K[:2, :2] @ (X[:2] / X[2]) + K[:2, 2]
     assert np.linalg.norm(want - ideal) > 3.0             # the test means something
     assert np.linalg.norm(centroid - want) < 0.1, (centroid, want)
-    np.testing.assert_allclose(rendering.calibrated_camera(cam).project(X[None])[0], want, atol=1e-9)
+    np.testing.assert_allclose(calibrated_camera(cam).project(X[None])[0], want, atol=1e-9)
 
 
 def test_points_are_depth_tested_discs():
@@ -452,6 +455,6 @@ def test_same_input_gives_byte_identical_images_across_runs_and_thread_counts(re
 def test_visible_surface_matches_render_layers():
     v, f = _face_like()
     res = rendering.render_mesh_layers(v, f, view="left30", width=160, height=120)
-    hits = rendering.visible_surface(v, f, res.camera)
+    hits = visible_surface(v, f, res.camera)
     np.testing.assert_array_equal(hits.triangle_ids, res.triangle_ids)
     np.testing.assert_allclose(hits.depth_mm[res.coverage_mask], res.depth_mm[res.coverage_mask], rtol=1e-7)

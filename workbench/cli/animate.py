@@ -169,6 +169,7 @@ def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", textu
     from workbench.affect import library as affect
     from workbench.affect import gltf
     from workbench.render import rendering
+    from workbench.render.compositing import image_grid
     from workbench.report.html import Report
 
     timings: dict = {}
@@ -223,10 +224,10 @@ def run(rdir: Path, out: Path, steps: int = 6, method: str = "percentage", textu
         return rendering.render_mesh(v_face, shown_faces, uvs=shown_uvs, texture=shown_tex,
                                      view="front", width=400, height=440)
     names = ["neutral", "happy", "sad", "fear", "disgust", "anger", "surprise"]
-    grid = rendering.image_grid([render(shown[n]) for n in names], 4, names)
+    grid = image_grid([render(shown[n]) for n in names], 4, names)
     io.write_image_rgb(out / "emotions_grid.png", grid)
     ts = np.linspace(0.0, 1.0, steps)
-    strip = rendering.image_grid([render(affect.interpolate(shown["neutral"], shown["happy"], float(t)))
+    strip = image_grid([render(affect.interpolate(shown["neutral"], shown["happy"], float(t)))
                                   for t in ts], steps, [f"t = {t:.2f}" for t in ts])
     io.write_image_rgb(out / "interpolation_strip.png", strip)
     timings["render"] = time.perf_counter() - t1

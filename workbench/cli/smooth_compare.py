@@ -141,12 +141,12 @@ def _template_axes(v: np.ndarray, frame: str) -> np.ndarray:
 def _closeup_camera(v_ref: np.ndarray, width: int, height: int, zoom: float = 3.2):
     """A camera of the ``left30`` orientation, ``zoom`` times closer-framed, centred on the point
     nearest the viewer (the nose tip of a face): the region where smoothing shows most."""
-    from workbench.render import rendering
+    from workbench.render.camera import view_camera
 
     centre = 0.5 * (v_ref.min(0) + v_ref.max(0))
-    cam = rendering.view_camera("left30", centre, width, height)
+    cam = view_camera("left30", centre, width, height)
     tip = v_ref[np.argmax(v_ref[:, 2])]
-    look = rendering.view_camera("left30", tip, width, height)
+    look = view_camera("left30", tip, width, height)
     K = look.K.copy()
     K[0, 0] *= zoom
     K[1, 1] *= zoom
@@ -173,18 +173,19 @@ def _colour_panels(meshes: dict, values: dict, vmin: float, vmax: float, cmap: s
 
 def _hist_grid(before: np.ndarray, after: dict, bins, xlabel: str, title: str) -> np.ndarray:
     """One overlaid before/after histogram per method, 2 per row."""
-    from workbench.render import rendering
+    from workbench.render.compositing import image_grid
     from workbench.report.html import histogram_png
 
     panels = [histogram_png({"input (before)": before, f"{m} (after)": a}, bins=bins, xlabel=xlabel,
                             title=f"{title}: {m}", width=520, height=300, share=True) for m, a in after.items()]
-    return rendering.image_grid(panels, 2)
+    return image_grid(panels, 2)
 
 
 def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | None) -> dict:
     from workbench import io
     from workbench.surface import quality
     from workbench.render import rendering
+    from workbench.render.compositing import image_grid
     from workbench.surface import smoothing
     from workbench.surface.closest import point_to_surface_mm
     from workbench.report.html import Report, colorbar_png
@@ -236,21 +237,21 @@ def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | No
     for name, (mv, mf, _) in meshes.items():
         for view in ("front", "left30"):
             panels.append(rendering.render_mesh(axes(mv), mf, view=view, shading="flat", width=360, height=400))
-    io.write_image_rgb(out / "shaded.png", rendering.image_grid(
+    io.write_image_rgb(out / "shaded.png", image_grid(
         panels, 4, [f"{lab.split(':')[0]} ({view})" for lab in labels for view in ("front", "left 30°")]))
     # 2. the same close-up of every mesh, wireframe over flat shading
     cam, _ = _closeup_camera(axes(v), 420, 420, zoom=2.6)
     close = [rendering.render_mesh(axes(mv), mf, view="camera", frame="camera", camera=cam, shading="flat",
                                    wireframe=True, line_width_px=1.0)
              for mv, mf, _ in meshes.values()]
-    io.write_image_rgb(out / "wireframe_closeup.png", rendering.image_grid(close, min(3, len(close)), labels))
+    io.write_image_rgb(out / "wireframe_closeup.png", image_grid(close, min(3, len(close)), labels))
     # 3. curvature on one scale; 4. distance to the input
     curv = {n: quality.mean_curvature(mv, mf) for n, (mv, mf, _) in meshes.items()}
     allc = np.concatenate([c[np.isfinite(c)] for c in curv.values()])
     c_max = float(np.percentile(allc, 95)) if allc.size else 1.0
     cpanels = _colour_panels(meshes, curv, 0.0, max(c_max, 1e-6), "magma", axes)
     io.write_image_rgb(out / "curvature.png", np.vstack([
-        rendering.image_grid(cpanels, min(len(cpanels), 5), [n for n in meshes]),
+        image_grid(cpanels, min(len(cpanels), 5), [n for n in meshes]),
         colorbar_png(0.0, max(c_max, 1e-6), "mean curvature H (1/mm), clipped at the 95th percentile", "magma",
                      width=min(len(cpanels), 5) * 366 + 6)]))
     dist = {n: point_to_surface_mm(mv, v, f) for n, (mv, mf, _) in meshes.items() if n != "input"}
@@ -258,7 +259,7 @@ def run(mesh_path: Path, out: Path, methods, iterations: int, gt_path: Path | No
         d_max = max(float(np.percentile(np.concatenate(list(dist.values())), 99)), 1e-3)
         dpanels = _colour_panels(meshes, dist, 0.0, d_max, "viridis", axes)
         io.write_image_rgb(out / "distance.png", np.vstack([
-            rendering.image_grid(dpanels, min(len(dpanels), 4), list(dist)),
+            image_grid(dpanels, min(len(dpanels), 4), list(dist)),
             colorbar_png(0.0, d_max, "distance of each vertex to the input surface (mm), clipped at the 99th percentile",
                          "viridis", width=min(len(dpanels), 4) * 366 + 6)]))
     # 5. before/after histograms, overlaid per method

@@ -7,20 +7,23 @@ from __future__ import annotations
 from workbench._lazy import lazy_exports
 
 _EXPORTS = {
+    # camera
+    "ViewCamera": "camera",
+    "calibrated_camera": "camera",
+    "view_camera": "camera",
+    # compositing
+    "image_grid": "compositing",
+    "overlay_on_image": "compositing",
     # rendering
     "RenderResult": "rendering",
-    "SurfaceHits": "rendering",
-    "ViewCamera": "rendering",
-    "calibrated_camera": "rendering",
-    "image_grid": "rendering",
-    "overlay_on_image": "rendering",
     "render_mesh": "rendering",
     "render_mesh_layers": "rendering",
     "render_points": "rendering",
     "sample_bilinear": "rendering",
-    "surface_depth": "rendering",
-    "view_camera": "rendering",
-    "visible_surface": "rendering",
+    # visibility
+    "SurfaceHits": "visibility",
+    "surface_depth": "visibility",
+    "visible_surface": "visibility",
 }
 __all__ = sorted(_EXPORTS)
 

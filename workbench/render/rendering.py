@@ -6,36 +6,8 @@ an environment variable: the mesh goes into Embree's BVH (:class:`workbench.surf
 one ray per pixel is cast through the OpenCV pinhole model, and the hits (triangle id and
 barycentrics) are shaded in numpy. The same input gives the same bytes on every run.
 
-Frames
-------
-Meshes arrive in one of two frames, chosen with ``frame=``:
-
-- ``"template"``: x = subject's left, y up, z toward the viewer, millimetres;
-- ``"camera"``: OpenCV camera frame, x right, y down, z forward, millimetres. For the standard
-  views it is turned into the template's axes by a half turn about x, ``(x, -y, -z)``: a face
-  looking at the camera then looks at the front view's camera too.
-
-Views
------
-``"front"``, ``"left30"``, ``"right30"`` and ``"profile"`` look at the centre of the mesh's
-bounding box from :data:`VIEW_YAW_DEG` degrees of yaw about the template's y axis; positive yaw
-moves the camera toward the subject's left (+x), so ``"left30"`` and ``"profile"`` show the
-subject's left cheek. Framing is fixed: a vertical field of view of :data:`VERTICAL_FOV_DEG`
-that spans :data:`REFERENCE_SIZE_MM` at the look-at point whatever the mesh, so renders of
-different runs compare pixel for pixel.
-
-``"camera"`` renders through a calibrated camera ``camera=dict(K=..., width=..., height=...)``,
-optionally with OpenCV lens distortion ``dist`` ([k1, k2, p1, p2, k3]): a mesh vertex at ``X``
-in that camera's frame lands where ``cv2.projectPoints`` puts it (without distortion
-``u = fx X/Z + cx``), so a render overlays the raw photo.
-
-Pixels and rays
----------------
-Integer pixel coordinates are pixel centres (OpenCV). The ray of pixel ``(u, v)`` is
-``K^-1 (u, v, 1)`` in the camera frame (through ``cv2.undistortPoints`` when there is
-distortion), scaled to ``z = 1`` so that the hit distance is the depth Z. Rays are cast only
-inside the mesh's projected bounding box (plus the points' discs). (Open3D's own
-``create_rays_pinhole`` puts the rays half a pixel off this convention, so it is not used.)
+Cameras, frames and views: :mod:`workbench.render.camera`; the ray casting alone:
+:mod:`workbench.render.visibility`; figures from renders: :mod:`workbench.render.compositing`.
 
 Anti-aliasing
 -------------
@@ -74,17 +46,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.geometry import vertex_normals
-
 from workbench import _checks
+from workbench.geometry import vertex_normals
+from workbench.render.camera import (DEFAULT_SIZE_PX, TEMPLATE_FROM_CAMERA, VIEWS, ViewCamera, calibrated_camera,
+                                     project_cam, view_camera)
+from workbench.render.visibility import check_mesh, projected_box
 
-VIEWS = ("front", "left30", "right30", "profile", "camera")
-VIEW_YAW_DEG = {"front": 0.0, "left30": 30.0, "right30": -30.0, "profile": 90.0}
 FRAMES = ("template", "camera")
 SHADINGS = ("smooth", "flat", "unlit")
-REFERENCE_SIZE_MM = 220.0  # spans the vertical field at the look-at point; a face is ~190 mm tall
-VERTICAL_FOV_DEG = 30.0  # narrow enough for little perspective distortion at ~410 mm
-DEFAULT_SIZE_PX = (640, 480)
 DEFAULT_MESH_RGB = (0.78, 0.76, 0.74)  # light neutral grey: shading reads well, not skin-like
 DEFAULT_POINT_RGB = (0.10, 0.25, 0.75)
 DEFAULT_LINE_RGB = (0.15, 0.17, 0.22)
@@ -98,90 +67,6 @@ SUPERSAMPLE = 3  # 3 x 3 rays in a pixel on a silhouette or depth step: 1/9 cove
 DEPTH_STEP_REL = 0.02
 POINT_DEPTH_TOLERANCE_MM = 1.0  # a point this far behind the surface still shows (on-surface points)
 TEXTURE_REDUCE_ABOVE = 1.25  # texels per pixel (linear) above which the texture is reduced first
-
-# (x, y, z) camera -> (x, -y, -z): turns the OpenCV camera frame into the template's axes.
-_TEMPLATE_FROM_CAMERA = np.diag([1.0, -1.0, -1.0])
-
-
-@dataclass(frozen=True, eq=False)
-class ViewCamera:
-    """A pinhole camera in OpenCV convention, as used for one render.
-
-    K              : (3, 3) float64, pixels; integer pixel coordinates are pixel centres
-    cam_from_world : (4, 4) float64, world (render) frame -> OpenCV camera frame, mm
-    width, height  : image size, pixels
-    dist           : (5,) float64, OpenCV [k1, k2, p1, p2, k3]; zeros = no distortion
-    """
-
-    K: np.ndarray
-    cam_from_world: np.ndarray
-    width: int
-    height: int
-    dist: np.ndarray = None
-
-    def __post_init__(self):
-        _checks.set_readonly(self, "K", shape=(3, 3))
-        _checks.set_readonly(self, "cam_from_world", shape=(4, 4))
-        if self.dist is None:
-            object.__setattr__(self, "dist", np.zeros(5))
-        _checks.set_readonly(self, "dist", shape=(5,))
-
-    @property
-    def distorted(self) -> bool:
-        return bool(np.any(self.dist != 0))
-
-    @property
-    def eye(self) -> np.ndarray:
-        """(3,) camera centre in the world frame, mm."""
-        R, t = self.cam_from_world[:3, :3], self.cam_from_world[:3, 3]
-        return -R.T @ t
-
-    def to_cam(self, points_world_mm: np.ndarray) -> np.ndarray:
-        """``(n, 3)`` world points -> ``(n, 3)`` camera frame, mm."""
-        return points_world_mm @ self.cam_from_world[:3, :3].T + self.cam_from_world[:3, 3]
-
-    def project(self, points_world_mm: np.ndarray) -> np.ndarray:
-        """Project ``(n, 3)`` world points (mm) to ``(n, 2)`` OpenCV pixel coordinates."""
-        p = _checks.as_array(points_world_mm, "points_world_mm", (-1, 3))
-        return project_cam(self.to_cam(p), self.K, self.dist if self.distorted else None)
-
-    def rays(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
-        """``(k, 3)`` world-frame directions of the rays through pixels ``(u, v)``, each
-        scaled so that its camera-frame z is 1 (the ray parameter of a hit is its depth Z)."""
-        xn, yn = self._normalised(u_px, v_px)
-        R = self.cam_from_world[:3, :3]
-        # R^T (xn, yn, 1), written out: a (k, 3) @ (3, 3) product is slower on threaded BLAS
-        return xn[:, None] * R[0] + yn[:, None] * R[1] + R[2]
-
-    def _normalised(self, u_px, v_px) -> tuple[np.ndarray, np.ndarray]:
-        u = np.asarray(u_px, np.float64).ravel()
-        v = np.asarray(v_px, np.float64).ravel()
-        if self.distorted:
-            import cv2
-
-            pts = np.stack([u, v], 1).reshape(-1, 1, 2)
-            # iterate to convergence (the default 5 iterations leave ~0.1 px near the corners)
-            n = cv2.undistortPoints(pts, self.K, self.dist, None, np.eye(3), np.eye(3),
-                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12))
-            n = n.reshape(-1, 2)
-            return n[:, 0], n[:, 1]
-        K = self.K
-        yn = (v - K[1, 2]) / K[1, 1]
-        xn = (u - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-        return xn, yn
-
-
-def project_cam(p_cam: np.ndarray, K: np.ndarray, dist) -> np.ndarray:
-    """(n, 3) camera-frame points -> (n, 2) pixels (OpenCV; cv2.projectPoints with distortion)."""
-    if dist is None or not np.any(dist):
-        uvw = p_cam @ K.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return uvw[:, :2] / uvw[:, 2:3]
-    import cv2
-
-    out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
-                               np.zeros(3), K, np.asarray(dist, np.float64))
-    return out.reshape(-1, 2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,200 +90,6 @@ class RenderResult:
     camera: ViewCamera
     triangle_ids: np.ndarray = None
     normals_cam: np.ndarray = None
-
-
-# --------------------------------------------------------------------------- cameras
-
-
-def view_camera(
-    view: str,
-    center_mm,
-    width: int = DEFAULT_SIZE_PX[0],
-    height: int = DEFAULT_SIZE_PX[1],
-) -> ViewCamera:
-    """Return the fixed camera of a standard view, looking at ``center_mm``.
-
-    Parameters
-    ----------
-    view : {"front", "left30", "right30", "profile"}
-    center_mm : (3,) float
-        Look-at point in the template's axes, mm.
-    width, height : int
-        Image size, pixels.
-
-    Returns
-    -------
-    ViewCamera
-        World frame = the template's axes (x = subject's left, y up, z toward the viewer).
-
-    Examples
-    --------
-    >>> cam = view_camera("front", [0.0, 0.0, 0.0], 640, 480)
-    >>> cam.project(np.zeros((1, 3))).round(1).tolist()
-    [[319.5, 239.5]]
-    """
-    _checks.check_choice(view, "view", VIEW_YAW_DEG)
-    width, height = _check_size(width, height)
-    c = _checks.as_array(center_mm, "center_mm", (3,))
-    half = math.tan(math.radians(VERTICAL_FOV_DEG) / 2)
-    f_px = (height / 2) / half
-    distance_mm = (REFERENCE_SIZE_MM / 2) / half
-    yaw = math.radians(VIEW_YAW_DEG[view])
-    eye = c + distance_mm * np.array([math.sin(yaw), 0.0, math.cos(yaw)])
-    z_cam = (c - eye) / distance_mm  # optical axis
-    x_cam = np.cross(z_cam, [0.0, 1.0, 0.0])  # image right
-    x_cam /= np.linalg.norm(x_cam)
-    y_cam = np.cross(z_cam, x_cam)  # image down
-    cam_from_world = np.eye(4)
-    cam_from_world[:3, :3] = np.stack([x_cam, y_cam, z_cam])
-    cam_from_world[:3, 3] = -cam_from_world[:3, :3] @ eye
-    K = np.array([[f_px, 0, (width - 1) / 2], [0, f_px, (height - 1) / 2], [0, 0, 1]])
-    return ViewCamera(K, cam_from_world, width, height)
-
-
-def calibrated_camera(camera: dict, width=None, height=None) -> ViewCamera:
-    """The :class:`ViewCamera` of a ``camera`` dict (``K``, ``width``, ``height``, optional
-    ``cam_from_mesh`` (4, 4) and ``dist`` (5,)); ValueError naming what is wrong."""
-    if not isinstance(camera, dict):
-        raise ValueError(f"camera must be a dict with K, width, height for view='camera'; got {type(camera).__name__}")
-    missing = {"K", "width", "height"} - set(camera)
-    if missing:
-        raise ValueError(f"camera is missing keys {sorted(missing)}; got keys {sorted(camera)}")
-    cw, ch = _check_size(camera["width"], camera["height"])
-    if (width is not None and width != cw) or (height is not None and height != ch):
-        raise ValueError(f"width, height must be omitted or equal the camera's {cw}x{ch} for view='camera'; got {width}x{height}")
-    K = _checks.as_array(camera["K"], "camera['K']", (3, 3))
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[0, 1]) > 1e-9 or np.any(K[2] != [0, 0, 1]):
-        raise ValueError(f"camera['K'] must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0; got {K.tolist()}")
-    cam_from_mesh = _checks.as_array(camera.get("cam_from_mesh", np.eye(4)), "camera['cam_from_mesh']", (4, 4))
-    dist = camera.get("dist")
-    dist = np.zeros(5) if dist is None else _checks.as_array(np.ravel(dist), "camera['dist']", (5,))
-    return ViewCamera(K, cam_from_mesh, cw, ch, dist)
-
-
-def _check_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
-    v = _checks.as_array(vertices, "vertices", (-1, 3))
-    f = _checks.as_array(faces, "faces", (-1, 3), np.int64)
-    if len(v) == 0 or len(f) == 0:
-        raise ValueError(f"vertices and faces must be non-empty; got {len(v)} vertices, {len(f)} faces")
-    if f.min() < 0 or f.max() >= len(v):
-        raise ValueError(f"faces must index vertices in [0, {len(v) - 1}]; got range [{f.min()}, {f.max()}]")
-    return v, f
-
-
-def _check_size(width, height) -> tuple[int, int]:
-    w, h = int(width), int(height)
-    if w != width or h != height or not (1 <= w <= 8192 and 1 <= h <= 8192):
-        raise ValueError(f"width, height must be integers in [1, 8192]; got {width}, {height}")
-    return w, h
-
-
-# --------------------------------------------------------------------------- what a camera sees
-
-
-@dataclass(frozen=True, eq=False)
-class SurfaceHits:
-    """The mesh surface seen through every pixel centre of a camera (no shading).
-
-    depth_mm     : (h, w) float64, Z of the first hit in the camera frame, inf where none
-    triangle_ids : (h, w) int64, -1 where none
-    barycentric  : (h, w, 3) float64, of the hit point in its triangle (0 where none)
-    camera       : ViewCamera
-    """
-
-    depth_mm: np.ndarray
-    triangle_ids: np.ndarray
-    barycentric: np.ndarray
-    camera: ViewCamera
-
-
-def visible_surface(vertices, faces, camera: ViewCamera, scene=None) -> SurfaceHits:
-    """Cast one ray per pixel centre of ``camera`` at a mesh (only inside its projected box).
-
-    Parameters
-    ----------
-    vertices : (n, 3) float, mm, the camera's world frame
-    faces : (m, 3) int, 0-based
-    camera : ViewCamera (:func:`view_camera`, :func:`calibrated_camera`)
-    scene : workbench.surface.closest.MeshScene, optional, of the same mesh (built here if omitted)
-
-    Returns
-    -------
-    SurfaceHits
-
-    Examples
-    --------
-    >>> cam = calibrated_camera(dict(K=[[100.0, 0, 1.5], [0, 100, 1.5], [0, 0, 1]], width=4, height=4))
-    >>> v = np.array([[-0.2, 0.1, 10], [0.2, 0.1, 10], [0, -0.3, 10]])  # u: -0.5, 3.5, 1.5; v: 2.5, 2.5, -1.5
-    >>> hits = visible_surface(v, [[0, 1, 2]], cam)
-    >>> hits.depth_mm[1:3, 1].tolist(), (hits.triangle_ids == 0).astype(int).tolist()
-    ([10.0, 10.0], [[0, 1, 1, 0], [0, 1, 1, 0], [1, 1, 1, 1], [0, 0, 0, 0]])
-    """
-    from workbench.surface.closest import MeshScene
-
-    v, f = _check_mesh(vertices, faces)
-    sc = MeshScene(v, f) if scene is None else scene
-    W, H = camera.width, camera.height
-    depth = np.full(H * W, np.inf)
-    tri = np.full(H * W, -1, np.int64)
-    bary = np.zeros((H * W, 3))
-    box = projected_box(camera, v[np.unique(f)])
-    if box is not None:
-        x0, y0, x1, y1 = box
-        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
-        u, vv = xs.ravel().astype(np.float64), ys.ravel().astype(np.float64)
-        dirs = camera.rays(u, vv)
-        hits = sc.cast(camera.eye, dirs, exact=False)   # float32 weights, depth exact below
-        pix = ys.ravel() * W + xs.ravel()
-        depth[pix] = sc.plane_t(hits, camera.eye, dirs)
-        tri[pix] = hits.face_ids
-        bary[pix] = hits.barycentric
-    return SurfaceHits(depth.reshape(H, W), tri.reshape(H, W), bary.reshape(H, W, 3), camera)
-
-
-def surface_depth(vertices, faces, camera: ViewCamera, scene=None) -> np.ndarray:
-    """(h, w) float64 depth Z of the first hit through each pixel centre, inf where none: the
-    depth layer of :func:`visible_surface` alone (no triangle ids or weights to fill)."""
-    from workbench.surface.closest import MeshScene
-
-    v, f = _check_mesh(vertices, faces)
-    sc = MeshScene(v, f) if scene is None else scene
-    depth = np.full((camera.height, camera.width), np.inf)
-    box = projected_box(camera, v[np.unique(f)])
-    if box is not None:
-        x0, y0, x1, y1 = box
-        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
-        dirs = camera.rays(xs.ravel().astype(np.float64), ys.ravel().astype(np.float64))
-        hits = sc.cast(camera.eye, dirs, exact=False)
-        depth[y0:y1 + 1, x0:x1 + 1] = sc.plane_t(hits, camera.eye, dirs).reshape(ys.shape)
-    return depth
-
-
-def projected_box(camera: ViewCamera, points_world: np.ndarray, margin_px: float = 1.0):
-    """Pixel box (x0, y0, x1, y1), inclusive, holding the projection of the points, or None if
-    it misses the image; the whole image when a point is at or behind the camera plane."""
-    W, H = camera.width, camera.height
-    if len(points_world) == 0:
-        return None
-    pc = camera.to_cam(points_world)
-    if np.any(pc[:, 2] <= 1e-6 * max(1.0, float(np.abs(pc).max()))):
-        return 0, 0, W - 1, H - 1
-    ideal = project_cam(pc, camera.K, None)
-    if camera.distorted:
-        # lens polynomials fold back far outside the field: trust them only near the image
-        lo, hi = ideal.min(0), ideal.max(0)
-        if lo[0] < -0.1 * W or lo[1] < -0.1 * H or hi[0] > 1.1 * W or hi[1] > 1.1 * H:
-            return 0, 0, W - 1, H - 1
-        p = project_cam(pc, camera.K, camera.dist)
-    else:
-        p = ideal
-    lo = np.floor(p.min(0) - margin_px).astype(np.int64)
-    hi = np.ceil(p.max(0) + margin_px).astype(np.int64)
-    x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-    x1, y1 = min(int(hi[0]), W - 1), min(int(hi[1]), H - 1)
-    if x0 > x1 or y0 > y1:
-        return None
-    return x0, y0, x1, y1
 
 
 # --------------------------------------------------------------------------- shading
@@ -619,7 +310,7 @@ def _render(
     parts = []  # vertices / points, in the caller's frame
     v = f = None
     if vertices is not None:
-        v, f = _check_mesh(vertices, faces)
+        v, f = check_mesh(vertices, faces)
         parts.append(v)  # framing from all vertices, as callers that build the same camera do
     pts = None
     if point_cloud is not None:
@@ -639,7 +330,7 @@ def _render(
         if camera is not None:
             raise ValueError(f"camera is only used with view='camera'; got view={view!r}")
         w, h = DEFAULT_SIZE_PX if width is None and height is None else (width, height)
-        to_world = _TEMPLATE_FROM_CAMERA if frame == "camera" else np.eye(3)
+        to_world = TEMPLATE_FROM_CAMERA if frame == "camera" else np.eye(3)
         allpts = np.concatenate(parts) @ to_world.T
         center = (allpts.min(0) + allpts.max(0)) / 2
         cam = view_camera(view, center, w, h)
@@ -714,7 +405,7 @@ def _ideal_px(cam: ViewCamera, u, v) -> np.ndarray:
     edges are straight (equal to (u, v) without distortion)."""
     if not cam.distorted:
         return np.stack([np.asarray(u, float).ravel(), np.asarray(v, float).ravel()], 1)
-    xn, yn = cam._normalised(u, v)
+    xn, yn = cam.normalised(u, v)
     K = cam.K
     return np.stack([K[0, 0] * xn + K[0, 1] * yn + K[0, 2], K[1, 1] * yn + K[1, 2]], 1)
 
@@ -942,126 +633,3 @@ def render_points(
         None, None, point_cloud=points, point_colors=colors, point_size_px=point_size_px,
         view=view, frame=frame, camera=camera, width=width, height=height, background=background,
     ).rgb
-
-
-# --------------------------------------------------------------------------- compositing
-
-
-def overlay_on_image(image_rgb, render_rgb, mask_or_alpha, alpha: float = 0.5) -> np.ndarray:
-    """Blend a render over a photo where it was drawn: ``photo * (1 - a) + render * a``.
-
-    Parameters
-    ----------
-    image_rgb, render_rgb : (h, w, 3) uint8
-    mask_or_alpha : (h, w) bool or float in [0, 1]
-        Coverage (e.g. :attr:`RenderResult.coverage_mask`) or a soft alpha.
-    alpha : float in [0, 1]
-        Opacity of the render where the mask is 1.
-
-    Returns
-    -------
-    (h, w, 3) uint8
-
-    Examples
-    --------
-    >>> photo = np.zeros((2, 2, 3), np.uint8); ren = np.full((2, 2, 3), 200, np.uint8)
-    >>> overlay_on_image(photo, ren, np.array([[True, False], [False, False]]))[:, :, 0].tolist()
-    [[100, 0], [0, 0]]
-    """
-    img = np.asarray(image_rgb)
-    ren = np.asarray(render_rgb)
-    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-        raise ValueError(f"image_rgb must be (h, w, 3) uint8; got shape {img.shape}, dtype {img.dtype}")
-    if ren.shape != img.shape or ren.dtype != np.uint8:
-        raise ValueError(f"render_rgb must be uint8 of the image's shape {img.shape}; got {ren.shape}, {ren.dtype}")
-    m = np.asarray(mask_or_alpha)
-    if m.shape != img.shape[:2]:
-        raise ValueError(f"mask_or_alpha must have shape {img.shape[:2]}; got {m.shape}")
-    if not 0.0 <= alpha <= 1.0:
-        raise ValueError(f"alpha must be in [0, 1]; got {alpha}")
-    a = m.astype(np.float64)
-    if a.size and (a.min() < 0 or a.max() > 1):
-        raise ValueError(f"mask_or_alpha must lie in [0, 1]; got range [{a.min():.3g}, {a.max():.3g}]")
-    a = (a * alpha)[:, :, None]  # (h, w, 1)
-    out = img.astype(np.float64) * (1 - a) + ren.astype(np.float64) * a
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
-
-
-def image_grid(
-    images,
-    cols: int,
-    labels=None,
-    *,
-    pad_px: int = 6,
-    background: int = 255,
-) -> np.ndarray:
-    """Tile RGB images into a grid, each under an optional label drawn with ``cv2.putText``.
-
-    Images of different sizes are centred in cells of the largest size; grey images are
-    expanded to RGB.
-
-    Parameters
-    ----------
-    images : sequence of (h, w, 3) or (h, w) uint8
-    cols : int, >= 1
-    labels : sequence of str, optional, one per image
-    pad_px : int
-        Gap between cells and around the grid.
-    background : int
-        Grey level of gaps and label strips.
-
-    Returns
-    -------
-    (H, W, 3) uint8
-
-    Examples
-    --------
-    >>> g = image_grid([np.zeros((10, 20, 3), np.uint8)] * 3, cols=2, pad_px=0)
-    >>> g.shape
-    (20, 40, 3)
-    """
-    import cv2
-
-    imgs = []
-    for i, im in enumerate(images):
-        a = np.asarray(im)
-        if a.dtype != np.uint8 or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
-            raise ValueError(f"images[{i}] must be (h, w, 3) or (h, w) uint8; got shape {a.shape}, dtype {a.dtype}")
-        imgs.append(np.repeat(a[:, :, None], 3, axis=2) if a.ndim == 2 else a)
-    if not imgs:
-        raise ValueError("images must hold at least one image; got 0")
-    if int(cols) != cols or cols < 1:
-        raise ValueError(f"cols must be an integer >= 1; got {cols}")
-    if labels is not None:
-        labels = [str(s) for s in labels]
-        if len(labels) != len(imgs):
-            raise ValueError(f"labels must have one entry per image ({len(imgs)}); got {len(labels)}")
-    if pad_px < 0:
-        raise ValueError(f"pad_px must be >= 0; got {pad_px}")
-    cols = min(int(cols), len(imgs))
-    rows = -(-len(imgs) // cols)
-    ch = max(a.shape[0] for a in imgs)
-    cw = max(a.shape[1] for a in imgs)
-    font, scale, thick = cv2.FONT_HERSHEY_SIMPLEX, 0.55, 1
-    strip = 0
-    if labels is not None:
-        (_, th), base = cv2.getTextSize("Ag", font, scale, thick)
-        strip = th + base + 8
-    H = rows * (ch + strip) + (rows + 1) * pad_px
-    W = cols * cw + (cols + 1) * pad_px
-    out = np.full((H, W, 3), background, np.uint8)
-    ink = (0, 0, 0) if background > 127 else (255, 255, 255)
-    for i, a in enumerate(imgs):
-        r, c = divmod(i, cols)
-        y0 = pad_px + r * (ch + strip + pad_px)
-        x0 = pad_px + c * (cw + pad_px)
-        if labels is not None:
-            text = labels[i]
-            # shorten until it fits the cell
-            while text and cv2.getTextSize(text, font, scale, thick)[0][0] > cw - 4:
-                text = text[:-2] + "~" if len(text) > 2 else ""
-            cv2.putText(out, text, (x0 + 2, y0 + strip - base - 4), font, scale, ink, thick, cv2.LINE_AA)
-        oy = y0 + strip + (ch - a.shape[0]) // 2
-        ox = x0 + (cw - a.shape[1]) // 2
-        out[oy : oy + a.shape[0], ox : ox + a.shape[1]] = a
-    return out

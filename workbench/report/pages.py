@@ -149,6 +149,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict) -> Path:
     """Write figs 2-5, tables and an interactive viewer for one reconstruction; returns the page."""
     from workbench.render import rendering
+    from workbench.render.compositing import image_grid, overlay_on_image
     from workbench.surface.closest import point_to_surface_mm
     from workbench.report.html import histogram_png, mesh_viewer_html
 
@@ -169,7 +170,7 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
         views.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, view=view, width=480, height=360,
                                            vertex_colors=_heat(disp, vmax)))
     labels = ["template", f"fitted (colour = |d|, red = {vmax:.1f} mm)"] * 3
-    io.write_image_rgb(out_dir / "fig4_template_vs_fitted.png", rendering.image_grid(views, 2, labels))
+    io.write_image_rgb(out_dir / "fig4_template_vs_fitted.png", image_grid(views, 2, labels))
     rep.add_figure("Fig. 4 — template and fitted face", "fig4_template_vs_fitted.png",
                    "Left: the template; right: the fitted face in the template's frame, coloured by how far "
                    "each vertex moved (blue 0 mm, red at the 99th percentile).")
@@ -188,14 +189,14 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
     wire = rendering.render_mesh_layers(rec.vertices_cam_mm, t.faces, view="camera", camera=cam,
                                         vertex_colors=_heat(np.zeros(t.n_vertices), 1.0), wireframe=True,
                                         line_rgb=(0.24, 0.9, 1.0))
-    overlay = rendering.overlay_on_image(photo, wire.rgb, wire.coverage_mask, alpha=0.55)
+    overlay = overlay_on_image(photo, wire.rgb, wire.coverage_mask, alpha=0.55)
     panels = [overlay]
     if texture is not None:
         for view in ("front", "left30", "right30"):
             panels.append(rendering.render_mesh(fit.vertices_template_mm, t.faces, uvs=t.uvs, texture=texture,
                                                 view=view, width=pw, height=ph))
     io.write_image_rgb(out_dir / "fig5_backprojection.png",
-                       rendering.image_grid(panels, 2, ["fitted mesh over the left image", "textured: front",
+                       image_grid(panels, 2, ["fitted mesh over the left image", "textured: front",
                                                         "textured: left 30°", "textured: right 30°"][:len(panels)]))
     rep.add_figure("Fig. 5 — back-projection and textured model", "fig5_backprojection.png",
                    "The fitted mesh rendered through the left camera's calibration (lens distortion included) "

@@ -1011,13 +1011,13 @@ _SUN_DIR = np.array([-0.45, 0.55, 1.0]) / np.linalg.norm([-0.45, 0.55, 1.0])   #
 
 
 def video_camera(neutral_mm, width: int, height: int):
-    """The fixed camera of every video frame: ``rendering.view_camera("front")`` at the neutral
+    """The fixed camera of every video frame: ``workbench.render.camera.view_camera("front")`` at the neutral
     face's bounding-box centre, so head motion shows as motion (a per-frame "front" view would
     re-centre each frame)."""
-    from workbench.render import rendering
+    from workbench.render.camera import view_camera
 
     v = np.asarray(neutral_mm, float)
-    return rendering.view_camera("front", 0.5 * (v.min(0) + v.max(0)), width, height)
+    return view_camera("front", 0.5 * (v.min(0) + v.max(0)), width, height)
 
 
 def _render_numpy(vertices, faces, uvs, texture, cam) -> np.ndarray:

@@ -13,7 +13,7 @@ Two steps:
    projected into each camera with its lens model (``cv2.projectPoints`` with the capture's
    ``dist``: the photos are raw, distorted images), tested for facing the camera and for
    visibility against what that camera sees through its pixel centres
-   (:func:`workbench.render.rendering.visible_surface`, the renderer's ray casting, distortion
+   (:func:`workbench.render.visibility.visible_surface`, the renderer's ray casting, distortion
    included), and the image is sampled bilinearly. The visibility test compares the depth at
    which the pixel's own ray meets the texel's triangle plane with the depth of the first hit,
    so it carries no slope error from the texel not lying on the pixel centre. Texels seen by
@@ -166,8 +166,8 @@ class View:
 
     @property
     def camera(self):
-        """This view as a :class:`workbench.render.rendering.ViewCamera` whose world is the left frame."""
-        from workbench.render.rendering import ViewCamera
+        """This view as a :class:`workbench.render.camera.ViewCamera` whose world is the left frame."""
+        from workbench.render.camera import ViewCamera
 
         cam_from_left = np.eye(4)
         cam_from_left[:3, :3], cam_from_left[:3, 3] = self.R, self.t
@@ -176,7 +176,7 @@ class View:
 
     def project(self, points_left: np.ndarray) -> np.ndarray:
         """(k, 3) left-frame points -> (k, 2) raw image pixels (OpenCV, lens distortion included)."""
-        from workbench.render.rendering import project_cam
+        from workbench.render.camera import project_cam
 
         return project_cam(self.to_cam(np.asarray(points_left, float)), self.K,
                             self.dist if np.any(self.dist) else None)
@@ -493,10 +493,10 @@ def _uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> _UVRaster:
 def _first_hit_depth(scene, cam, used_vertices, need, want_normalised: bool = False):
     """(h, w) float64 first-hit depth Z of ``cam``'s pixel rays at the pixels ``need`` (h, w)
     bool marks inside the mesh's projected box, inf elsewhere: the rays and depths of
-    :func:`workbench.render.rendering.surface_depth` at those pixels. With ``want_normalised``
+    :func:`workbench.render.visibility.surface_depth` at those pixels. With ``want_normalised``
     also the rays' normalised image coordinates ``(xn, yn)`` as two flat (h * w,) float32
     images (0 where not cast), else None."""
-    from workbench.render.rendering import projected_box
+    from workbench.render.visibility import projected_box
 
     H, W = cam.height, cam.width
     depth = np.full(H * W, np.inf)
@@ -510,7 +510,7 @@ def _first_hit_depth(scene, cam, used_vertices, need, want_normalised: bool = Fa
         return depth.reshape(H, W), nxy
     ys += y0
     xs += x0
-    xn, yn = cam._normalised(xs.astype(np.float64), ys.astype(np.float64))
+    xn, yn = cam.normalised(xs.astype(np.float64), ys.astype(np.float64))
     R = cam.cam_from_world[:3, :3]
     dirs = xn[:, None] * R[0] + yn[:, None] * R[1] + R[2]          # ViewCamera.rays, written out
     hits = scene.cast(cam.eye, dirs, exact=False)
@@ -525,9 +525,10 @@ def depth_buffer(vertices_cam, faces, K, shape, dist=None) -> np.ndarray:
     """(h, w) float64 depth Z of the nearest mesh surface through each pixel centre, inf elsewhere.
 
     ``vertices_cam`` are in that camera's frame; ``dist`` (5,) is its OpenCV lens distortion
-    (the pixels are raw, distorted ones). Rays are cast by :func:`workbench.render.rendering.visible_surface`.
+    (the pixels are raw, distorted ones). Rays are cast by :func:`workbench.render.visibility.visible_surface`.
     """
-    from workbench.render.rendering import ViewCamera, visible_surface
+    from workbench.render.camera import ViewCamera
+    from workbench.render.visibility import visible_surface
 
     h, w = int(shape[0]), int(shape[1])
     cam = ViewCamera(np.asarray(K, float), np.eye(4), w, h, None if dist is None else np.asarray(dist, float))
@@ -720,7 +721,7 @@ def _view_level(view: View, level: int):
         return view.image_rgb, view.K, view.mask, view.camera
     import cv2
 
-    from workbench.render.rendering import ViewCamera
+    from workbench.render.camera import ViewCamera
 
     img = view.image_rgb.astype(np.float32)
     for _ in range(level):
@@ -996,7 +997,8 @@ def render_textured(vertices_left, faces, uvs, texture_rgb, view: View) -> tuple
     centre (lens distortion included), the UV of the hit point from its barycentrics
     (perspective-correct) and a bilinear texture lookup with texel centres at (j + 0.5) / S.
     """
-    from workbench.render.rendering import sample_bilinear, visible_surface
+    from workbench.render.rendering import sample_bilinear
+    from workbench.render.visibility import visible_surface
 
     v, f = check_mesh(vertices_left, faces)
     uv = _checks.as_array(uvs, "uvs", (len(v), 2))

@@ -276,7 +276,7 @@ def _text_tile(text: str, size: int) -> np.ndarray:
 def grid_image(person_result: dict, images: dict, viewers, tile_px: int = 200) -> np.ndarray:
     """Rows = classes; columns = ours front / +20 / -20, the other viewers' front, the scan peak frame:
     the classifier's crop of each (colour), labelled with its top class and p(the row's class)."""
-    from workbench.render import rendering
+    from workbench.render.compositing import image_grid
 
     tiles, labels = [], []
     short = {"front": "0", "yaw+20": "+20", "yaw-20": "-20"}
@@ -302,4 +302,4 @@ def grid_image(person_result: dict, images: dict, viewers, tile_px: int = 200) -
                 continue
             tiles.append(_crop_rgb(img, e["crop_box_px"], tile_px))
             labels.append(f"{'+' if e['read_as_itself'] else '-'}{head}: {e['top'][:5]} {e['p_itself']:.2f}")
-    return rendering.image_grid(tiles, len(cols) + 1, labels)
+    return image_grid(tiles, len(cols) + 1, labels)
