@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from workbench import io
+from workbench.conversions import scale_K
 from workbench.stereo import working
 from workbench.pipeline import build_config, reconstruct
 from workbench.types import StageError
@@ -27,8 +28,8 @@ def _resampled(cap, factor):
     s = size[0] / w
     interp = cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC
     c = cap.calib
-    calib = dataclasses.replace(c, image_size_px=size, K_left=working.scale_K(c.K_left, s),
-                                K_right=working.scale_K(c.K_right, s))
+    calib = dataclasses.replace(c, image_size_px=size, K_left=scale_K(c.K_left, s),
+                                K_right=scale_K(c.K_right, s))
     to = lambda uv: s * (uv + 0.5) - 0.5  # noqa: E731
     return io.Capture(cap.path, cv2.resize(cap.left_rgb, size, interpolation=interp),
                       cv2.resize(cap.right_rgb, size, interpolation=interp), calib,
@@ -47,7 +48,7 @@ def test_face_pose_2d_recovers_a_turned_head(template):
 
 def test_working_view_maps_back_exactly():
     dist = np.array([-0.12, 0.04, 0.001, -0.0005, 0.0])
-    Kw = working.scale_K(K, 0.37)
+    Kw = scale_K(K, 0.37)
     v = working.WorkingView(np.zeros((178, 237, 3), np.uint8), Kw, Rotation.from_euler("y", 4, degrees=True).as_matrix(),
                             K, dist, (640, 480), 0.37, False)
     rng = np.random.default_rng(1)
@@ -55,7 +56,7 @@ def test_working_view_maps_back_exactly():
     back = v.to_raw(v.from_raw(uv))
     assert np.abs(back - uv).max() < 1e-3
     # pure scaling keeps the pixel-centre convention: the centre of raw pixel 0 is at s/2 - 1/2
-    plain = working.WorkingView(np.zeros((240, 320, 3), np.uint8), working.scale_K(K, 0.5), np.eye(3), K,
+    plain = working.WorkingView(np.zeros((240, 320, 3), np.uint8), scale_K(K, 0.5), np.eye(3), K,
                                 np.zeros(5), (640, 480), 0.5, False)
     assert np.allclose(plain.from_raw([[-0.5, -0.5], [0.0, 0.0], [639.5, 479.5]]), [[-0.5, -0.5], [-0.25, -0.25], [319.5, 239.5]])
 

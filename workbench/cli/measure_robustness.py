@@ -40,7 +40,7 @@ def resample_capture(capture, factor: float):
     """The capture as a camera with ``factor`` times the pixels would have taken it."""
     import cv2
 
-    from workbench.stereo.working import scale_K
+    from workbench.conversions import scale_K
 
     w, h = capture.calib.image_size_px
     size = (int(round(w * factor)), int(round(h * factor)))

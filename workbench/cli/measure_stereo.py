@@ -34,6 +34,7 @@ import numpy as np
 
 
 from workbench import io
+from workbench.conversions import bilinear_with_spread
 from workbench.stereo import corners
 from workbench.eval import evaluation
 from workbench.stereo import matching
@@ -47,7 +48,7 @@ MATCHERS = ("svd", "relaxation", "sift")
 
 def _best_scale_distance(gt, result) -> float:
     """Median surface distance after scaling the cloud by the one factor that best fits depth."""
-    Z, _ = evaluation.bilinear(gt.depth_left_mm, result.uv_left_px)
+    Z, _ = bilinear_with_spread(gt.depth_left_mm, result.uv_left_px)
     s = np.median(Z / result.points_cam[:, 2])
     return float(np.median(evaluation.surface_distance_mm(gt, result.points_cam * s)))
 

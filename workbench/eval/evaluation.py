@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench import _checks, io
+from workbench.conversions import bilinear_with_spread
 
 __all__ = [
     "GroundTruth", "read_ground_truth",
@@ -106,19 +107,6 @@ def read_ground_truth(subject_dir: Path) -> GroundTruth:
 # ============================================================================= 2. stereo metrics
 
 
-def bilinear(img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear sample at (u, v) (integer = pixel centre) and the spread of the 4 taps."""
-    h, w = img.shape
-    u = np.clip(uv[:, 0], 0, w - 1.001)
-    v = np.clip(uv[:, 1], 0, h - 1.001)
-    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
-    a, b = u - u0, v - v0
-    taps = np.stack([img[v0, u0], img[v0, u0 + 1], img[v0 + 1, u0], img[v0 + 1, u0 + 1]], axis=1)  # (n, 4)
-    val = (taps[:, 0] * (1 - a) * (1 - b) + taps[:, 1] * a * (1 - b)
-           + taps[:, 2] * (1 - a) * b + taps[:, 3] * a * b)
-    return val, taps.max(axis=1) - taps.min(axis=1)
-
-
 def true_right_px(gt: GroundTruth, uv_left_px: np.ndarray, max_depth_step_mm: float = 20.0):
     """True right-image position of left pixels, from the left depth map and the true pose.
 
@@ -140,7 +128,7 @@ def true_right_px(gt: GroundTruth, uv_left_px: np.ndarray, max_depth_step_mm: fl
     valid : (n,) bool
     """
     uv = _checks.as_array(uv_left_px, "uv_left_px", (-1, 2))
-    Z, spread = bilinear(gt.depth_left_mm, uv)
+    Z, spread = bilinear_with_spread(gt.depth_left_mm, uv)
     p = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(gt.K_left).T  # (n, 3), z = 1
     X_r = (p * Z[:, None]) @ gt.R_right_from_left.T + gt.t_right_from_left_mm
     x = X_r @ gt.K_right.T

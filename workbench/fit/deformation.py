@@ -26,6 +26,7 @@ import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from workbench import _checks
+from workbench.conversions import rodrigues, skew
 from workbench.fit.alignment import Similarity, horn_similarity
 from workbench.fit.correspondence import Correspondence, CorrespondenceConfig, hungarian_correspondence
 from workbench.template import Template
@@ -116,15 +117,6 @@ def _fit_alpha_paper(template: Template, D: np.ndarray, vidx, targets, normals=N
     return np.clip(alpha, -1.0, 1.0)
 
 
-def _rodrigues(om: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(om))
-    if th < 1e-12:
-        return np.eye(3)
-    k = om / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
-
-
 def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: Similarity, kp=None,
                             fit_alpha: bool = True, lower=None, weights=None):
     """Bounded least squares for alpha together with a small template-frame similarity.
@@ -150,7 +142,7 @@ def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: S
         d = x_now - c0
         cols = [Dx] if fit_alpha else []
         if n_sim:
-            cols += [-_skew(d), np.broadcast_to(np.eye(3), (len(d), 3, 3))]
+            cols += [-skew(d), np.broadcast_to(np.eye(3), (len(d), 3, 3))]
             if n_sim == 7:
                 cols.append(d[:, :, None])
         J = np.concatenate(cols, axis=2)                                   # (m, 3, p + n_sim)
@@ -184,7 +176,7 @@ def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: S
     if not n_sim:
         return alpha, T
     om, tau = x[p:p + 3], x[p + 3:p + 6]
-    sS, RS = float(np.exp(x[p + 6])) if n_sim == 7 else 1.0, _rodrigues(om)
+    sS, RS = float(np.exp(x[p + 6])) if n_sim == 7 else 1.0, rodrigues(om)
     tS = c0 + tau - sS * RS @ c0
     # cam_from_template o S: x_cam = s R (sS RS v + tS) + t
     return alpha, Similarity(T.R @ RS, T.scale * T.R @ tS + T.t, T.scale * sS)
@@ -206,13 +198,6 @@ def _landmark_rows(template: Template, D, kp_idx, offsets, T: Similarity, landma
     idx = np.r_[kp_idx, kp_idx]
     normals = np.vstack([u1, u2])
     return D[idx], template.vertices_mm[idx] + offsets[idx], np.vstack([c, c]), normals, config.landmark_weight
-
-
-def _skew(d: np.ndarray) -> np.ndarray:
-    """(m, 3) -> (m, 3, 3) cross-product matrices [d]x."""
-    z = np.zeros(len(d))
-    return np.stack([np.stack([z, -d[:, 2], d[:, 1]], 1), np.stack([d[:, 2], z, -d[:, 0]], 1),
-                     np.stack([-d[:, 1], d[:, 0], z], 1)], 1)
 
 
 def _refine_similarity_point_to_plane(T: Similarity, src, n_t, dst, kp_src, kp_dst,

@@ -19,7 +19,6 @@ _EXPORTS = {
     "render_mesh": "rendering",
     "render_mesh_layers": "rendering",
     "render_points": "rendering",
-    "sample_bilinear": "rendering",
     # visibility
     "SurfaceHits": "visibility",
     "surface_depth": "visibility",

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench import _checks
+from workbench.conversions import sample_bilinear
 from workbench.geometry import vertex_normals
 from workbench.render.camera import (DEFAULT_SIZE_PX, TEMPLATE_FROM_CAMERA, VIEWS, ViewCamera, calibrated_camera,
                                      project_cam, view_camera)
@@ -408,31 +409,6 @@ def _ideal_px(cam: ViewCamera, u, v) -> np.ndarray:
     xn, yn = cam.normalised(u, v)
     K = cam.K
     return np.stack([K[0, 0] * xn + K[0, 1] * yn + K[0, 2], K[1, 1] * yn + K[1, 2]], 1)
-
-
-def sample_bilinear(image: np.ndarray, xy_px: np.ndarray) -> np.ndarray:
-    """Bilinear samples ``(k, c)`` of an ``(h, w, c)`` image at ``(k, 2)`` pixel positions
-    (x = column, y = row, integer = pixel centre; borders replicated), in the image's dtype.
-
-    ``cv2.remap`` does the work; its maps must have sides below 32767, so the positions are
-    laid out in rows of 1024.
-
-    Examples
-    --------
-    >>> img = np.array([[[0.0], [10.0]]], np.float32)[:, :, [0, 0, 0]]
-    >>> sample_bilinear(img, np.array([[0.25, 0.0]]))[0].tolist()
-    [2.5, 2.5, 2.5]
-    """
-    import cv2
-
-    k = len(xy_px)
-    cols = 1024
-    rows = max(1, -(-k // cols))
-    maps = np.zeros((rows * cols, 2), np.float32)
-    maps[:k] = xy_px
-    maps = maps.reshape(rows, cols, 2)
-    out = cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(rows * cols, -1)[:k]
 
 
 def _draw_points(rgb, depth, cam: ViewCamera, pts_world, colors, size_px: float) -> None:

@@ -177,7 +177,7 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
     # fig 5: back-projection onto the left photo (its lens model included) + textured 3-D model
     import cv2
 
-    from workbench.stereo.working import scale_K
+    from workbench.conversions import scale_K
 
     w, h = capture.calib.image_size_px
     pw = min(w, 640)                                 # panels at most 640 px wide, the capture's aspect

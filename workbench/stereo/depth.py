@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench import _checks
+from workbench.conversions import rodrigues, skew
 
 __all__ = ["TwoViewGeometry", "depth_paper", "depth_parallel", "pose_from_F", "project", "refine_pose", "triangulate",
            "triangulate_linear"]
@@ -156,20 +157,6 @@ def pose_from_F(F: np.ndarray, K_l: np.ndarray, K_r: np.ndarray, uv_l: np.ndarra
     return best
 
 
-def skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-
-
-def rotvec_matrix(om: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``om`` (Rodrigues); cheaper than scipy's Rotation
-    inside a least-squares residual."""
-    th = float(np.sqrt(om @ om))
-    if th < 1e-12:
-        return np.eye(3) + skew(om)
-    K = skew(om / th)
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
-
-
 def refine_pose(R: np.ndarray, t: np.ndarray, K_l, K_r, uv_l, uv_r):
     """Refine (R, unit t) on the inliers by least squares on the Sampson distance (5 DoF).
 
@@ -189,7 +176,7 @@ def refine_pose(R: np.ndarray, t: np.ndarray, K_l, K_r, uv_l, uv_r):
     b = np.cross(t0, a)
 
     def unpack(x):
-        Rx = rotvec_matrix(x[:3]) @ R
+        Rx = rodrigues(x[:3]) @ R
         tx = t0 + x[3] * a + x[4] * b
         return Rx, tx / np.linalg.norm(tx)
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench import _checks
+from workbench.conversions import rodrigues, scale_K, skew
 from workbench.types import StageError
 
 __all__ = ["WORKING_PX_PER_MM", "WorkingConfig", "FacePose2D", "WorkingView", "WorkingPair",
@@ -94,26 +95,10 @@ class FacePose2D:
 _IMAGE_FROM_TEMPLATE = np.diag([1.0, -1.0, -1.0])
 
 
-def _rodrigues(om: np.ndarray) -> np.ndarray:
-    th = float(np.sqrt(om @ om))
-    if th < 1e-12:
-        return np.eye(3)
-    k = om / th
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
-
-
-def _skew_rows(v: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) cross-product matrices [v]x of the rows of ``v``."""
-    z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
-                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
-
-
 def _right_jacobian(om: np.ndarray) -> np.ndarray:
     """J_r of SO(3) at rotation vector ``om``: Rod(om + d) = Rod(om) Rod(J_r d) to first order."""
     th = float(np.sqrt(om @ om))
-    K = _skew_rows(om[None])[0]
+    K = skew(om[None])[0]
     if th < 1e-8:
         return np.eye(3) - 0.5 * K
     return np.eye(3) - (1 - np.cos(th)) / th ** 2 * K + (th - np.sin(th)) / th ** 3 * (K @ K)
@@ -133,7 +118,7 @@ def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2
     s0 = float(np.sqrt((uc ** 2).sum() / max((Xc[:, :2] ** 2).sum(), 1e-12)))
 
     def unpack(p):
-        R = _rodrigues(p[:3]) @ _IMAGE_FROM_TEMPLATE
+        R = rodrigues(p[:3]) @ _IMAGE_FROM_TEMPLATE
         return R, float(np.exp(p[3])), p[4:6]
 
     def resid(p):
@@ -144,9 +129,9 @@ def face_pose_2d(template_points_mm: np.ndarray, uv_px: np.ndarray) -> FacePose2
 
     def jac(p):  # analytic: d(Rod(om) v) = -Rod(om) [v]x J_r(om) d om (the right Jacobian of SO(3))
         om, s = p[:3], float(np.exp(p[3]))
-        Rod = _rodrigues(om)
+        Rod = rodrigues(om)
         J = np.empty((len(X), 2, 6))
-        J[:, :, :3] = -s * np.einsum("ij,njk->nik", Rod[:2], _skew_rows(XB)) @ _right_jacobian(om)
+        J[:, :, :3] = -s * np.einsum("ij,njk->nik", Rod[:2], skew(XB)) @ _right_jacobian(om)
         J[:, :, 3] = s * (XB @ Rod[:2].T)
         J[:, :, 4:] = np.eye(2)
         return J.reshape(-1, 6)
@@ -310,13 +295,6 @@ class WorkingPair:
             "head_yaw_deg_left_view": self.pose_left.yaw_deg,
             "click_pose_rms_px": [self.pose_left.rms_px, self.pose_right.rms_px],
         }
-
-
-def scale_K(K: np.ndarray, s: float) -> np.ndarray:
-    """Intrinsics after scaling the image by ``s`` about the pixel-centre convention:
-    ``u' = s (u + 0.5) - 0.5``."""
-    S = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
-    return S @ K
 
 
 def _warp(rgb: np.ndarray, K_raw, dist, R_rect, K_work, size_work) -> np.ndarray:

@@ -760,7 +760,7 @@ def _median_below_zero(values_and_masks) -> bool:
 
 def _sample_rgb(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
     """(q, 2) float32 raw pixel positions -> (q, 3) float32 bilinear samples of a uint8 image,
-    border replicated: :func:`workbench.render.rendering.sample_bilinear` of the image as
+    border replicated: :func:`workbench.conversions.sample_bilinear` of the image as
     float32, converting only the box around the positions (the taps and the border stay the
     same: the box has a 2-px margin and keeps the image edge where it reaches it)."""
     import cv2
@@ -850,14 +850,6 @@ def _project_cam_f32(p_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.n
     out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
                                np.zeros(3), K, np.asarray(dist, np.float64))
     return out.reshape(-1, 2).astype(np.float32)
-
-
-def _bilinear(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
-    """(k, 2) OpenCV pixel positions -> (k, 3) float64 bilinear samples (border replicated);
-    :func:`workbench.render.rendering.sample_bilinear`."""
-    from workbench.render.rendering import sample_bilinear
-
-    return sample_bilinear(image_rgb, px).astype(np.float64)
 
 
 def push_pull_fill(image, known) -> np.ndarray:
@@ -997,7 +989,7 @@ def render_textured(vertices_left, faces, uvs, texture_rgb, view: View) -> tuple
     centre (lens distortion included), the UV of the hit point from its barycentrics
     (perspective-correct) and a bilinear texture lookup with texel centres at (j + 0.5) / S.
     """
-    from workbench.render.rendering import sample_bilinear
+    from workbench.conversions import sample_bilinear
     from workbench.render.visibility import visible_surface
 
     v, f = check_mesh(vertices_left, faces)

@@ -1,0 +1,144 @@
+"""Conversions every stage uses: rotation vectors (Rodrigues), Euler angles, cross-product
+matrices, intrinsics of a scaled image, bilinear sampling.
+
+One implementation of each, so that two stages given the same input compute the same bits.
+Pixel convention: OpenCV, integer coordinates are pixel centres, x = column, y = row.
+Rotations act on column vectors (``p' = R p``); angles in radians unless the name says ``_deg``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["bilinear_with_spread", "euler_yxz_deg", "matrix_from_euler_yxz_deg", "rodrigues", "sample_bilinear",
+           "scale_K", "skew"]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v]x`` (``[v]x w = v x w``): (3,) -> (3, 3), or (n, 3) -> (n, 3, 3)
+    for each row.
+
+    Examples
+    --------
+    >>> skew(np.array([1.0, 2.0, 3.0])) @ [0.0, 0.0, 1.0]
+    array([ 2., -1.,  0.])
+    >>> skew(np.array([[1.0, 2.0, 3.0]])).shape
+    (1, 3, 3)
+    """
+    v = np.asarray(v)
+    if v.ndim == 1:
+        return np.array([[0.0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
+                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+
+
+def rodrigues(om: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix of the rotation vector ``om`` (axis times angle, rad).
+
+    Cheaper than scipy's ``Rotation`` inside a least-squares residual; below 1e-12 rad the
+    first-order ``I + [om]x``.
+
+    Examples
+    --------
+    >>> np.round(rodrigues(np.array([0.0, 0.0, np.pi / 2])) @ [1.0, 0.0, 0.0], 12).tolist()
+    [0.0, 1.0, 0.0]
+    """
+    om = np.asarray(om, np.float64)
+    th = float(np.sqrt(om @ om))
+    if th < 1e-12:
+        return np.eye(3) + skew(om)
+    K = skew(om / th)
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+
+
+def matrix_from_euler_yxz_deg(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """(3, 3) ``R_y(yaw) R_x(pitch) R_z(roll)``, degrees (three.js Euler order ``"YXZ"``).
+
+    Examples
+    --------
+    >>> np.round(matrix_from_euler_yxz_deg(90, 0, 0) @ [0, 0, 1.0], 6).tolist()
+    [1.0, 0.0, 0.0]
+    """
+    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
+    Ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
+    Rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    Rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    return Ry @ Rx @ Rz
+
+
+def euler_yxz_deg(R: np.ndarray) -> np.ndarray:
+    """(yaw, pitch, roll) degrees of a rotation matrix, the inverse of
+    :func:`matrix_from_euler_yxz_deg` (scipy's ``as_euler("YXZ")``).
+
+    Examples
+    --------
+    >>> np.round(euler_yxz_deg(matrix_from_euler_yxz_deg(10, -20, 30)), 9).tolist()
+    [10.0, -20.0, 30.0]
+    """
+    from scipy.spatial.transform import Rotation
+
+    return np.degrees(Rotation.from_matrix(np.asarray(R, np.float64)).as_euler("YXZ"))
+
+
+def scale_K(K: np.ndarray, s: float) -> np.ndarray:
+    """Intrinsics after scaling the image by ``s`` about the pixel-centre convention:
+    ``u' = s (u + 0.5) - 0.5``.
+
+    Examples
+    --------
+    >>> scale_K(np.array([[100.0, 0, 49.5], [0, 100, 39.5], [0, 0, 1]]), 0.5).tolist()
+    [[50.0, 0.0, 24.5], [0.0, 50.0, 19.5], [0.0, 0.0, 1.0]]
+    """
+    S = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
+    return S @ K
+
+
+def sample_bilinear(image: np.ndarray, xy_px: np.ndarray) -> np.ndarray:
+    """Bilinear samples ``(k, c)`` of an ``(h, w, c)`` image at ``(k, 2)`` pixel positions
+    (borders replicated), in the image's dtype: the fast sampler (OpenCV's, whose weights are
+    quantised to 1/32 px), for images shown to people.
+
+    ``cv2.remap`` does the work; its maps must have sides below 32767, so the positions are
+    laid out in rows of 1024.
+
+    Examples
+    --------
+    >>> img = np.array([[[0.0], [10.0]]], np.float32)[:, :, [0, 0, 0]]
+    >>> sample_bilinear(img, np.array([[0.25, 0.0]]))[0].tolist()
+    [2.5, 2.5, 2.5]
+    """
+    import cv2
+
+    k = len(xy_px)
+    cols = 1024
+    rows = max(1, -(-k // cols))
+    maps = np.zeros((rows * cols, 2), np.float32)
+    maps[:k] = xy_px
+    maps = maps.reshape(rows, cols, 2)
+    out = cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(rows * cols, -1)[:k]
+
+
+def bilinear_with_spread(img: np.ndarray, uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact bilinear samples ``(n,)`` of an ``(h, w)`` map at ``(n, 2)`` positions (u, v), and the
+    spread (max - min) of the four taps, float64 weights: the sampler for measurements (depth
+    maps), where :func:`sample_bilinear`'s 1/32-px weights would show. Positions are clamped to
+    ``[0, w - 1.001] x [0, h - 1.001]``, so every position has four taps inside the map.
+
+    Examples
+    --------
+    >>> val, spread = bilinear_with_spread(np.array([[0.0, 10.0], [20.0, 30.0]]), np.array([[0.25, 0.5]]))
+    >>> val.tolist(), spread.tolist()
+    ([12.5], [30.0])
+    """
+    h, w = img.shape
+    u = np.clip(uv_px[:, 0], 0, w - 1.001)
+    v = np.clip(uv_px[:, 1], 0, h - 1.001)
+    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    a, b = u - u0, v - v0
+    taps = np.stack([img[v0, u0], img[v0, u0 + 1], img[v0 + 1, u0], img[v0 + 1, u0 + 1]], axis=1)  # (n, 4)
+    val = (taps[:, 0] * (1 - a) * (1 - b) + taps[:, 1] * a * (1 - b)
+           + taps[:, 2] * (1 - a) * b + taps[:, 3] * a * b)
+    return val, taps.max(axis=1) - taps.min(axis=1)
