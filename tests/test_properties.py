@@ -120,7 +120,7 @@ def test_degenerate_triangle_has_infinite_aspect_ratio():
 def test_bounded_fit_stays_in_bounds(seed, mode, gain):
     """Corners from the template pushed by up to 3x its parameter range: alpha stays in [-1, 1],
     the fine correction within fine_max_mm, everything finite."""
-    from workbench.fit.alignment import Similarity
+    from workbench.geometry import Similarity
     from workbench.fit.deformation import FitConfig, fit_template
     from workbench.template import load_template
 
@@ -138,7 +138,7 @@ def test_bounded_fit_stays_in_bounds(seed, mode, gain):
 
 
 def test_bounded_fit_without_corners_raises():
-    from workbench.fit.alignment import Similarity
+    from workbench.geometry import Similarity
     from workbench.fit.deformation import fit_template
     from workbench.template import load_template
 

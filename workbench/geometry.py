@@ -30,8 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench import _checks
+
+
 __all__ = ["cross_rows", "edges", "edges_with_counts", "interior_edge_face_pairs", "boundary_vertices", "vertex_adjacency",
-           "face_normals", "vertex_normals", "Similarity3", "umeyama", "as_arrays", "to_open3d", "from_open3d",
+           "face_normals", "vertex_normals", "Similarity", "umeyama", "as_arrays", "to_open3d", "from_open3d",
            "to_open3d_points", "from_open3d_points"]
 
 
@@ -127,18 +130,50 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class Similarity3:
-    """dst ~ scale * R @ src + t."""
+class Similarity:
+    """A similarity ``x_dst = scale * R @ x_src + t``; in the fit, cam_from_template
+    (``x_cam = scale * R @ x_template + t``, the names its methods use).
 
-    scale: float
+    R : (3, 3) rotation; t : (3,) in destination units; scale : destination units per source unit
+    """
+
     R: np.ndarray
     t: np.ndarray
+    scale: float
 
-    def __iter__(self):  # s, R, t = umeyama(...)
-        return iter((self.scale, self.R, self.t))
+    def __post_init__(self):
+        _checks.set_readonly(self, "R", (3, 3))
+        _checks.set_readonly(self, "t", (3,))
+        if not np.isfinite(self.scale) or self.scale <= 0:
+            raise ValueError(f"scale must be positive and finite; got {self.scale}")
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """(n, 3) template mm -> (n, 3) camera frame."""
+        return self.scale * np.asarray(points, float) @ self.R.T + self.t
+
+    def inverse_apply(self, points: np.ndarray) -> np.ndarray:
+        """(n, 3) camera frame -> (n, 3) template mm."""
+        return (np.asarray(points, float) - self.t) @ self.R / self.scale
+
+    def matrix(self) -> np.ndarray:
+        """(4, 4) homogeneous cam_from_template."""
+        M = np.eye(4)
+        M[:3, :3] = self.scale * self.R
+        M[:3, 3] = self.t
+        return M
+
+    def rescaled(self, factor: float, about_template: np.ndarray) -> "Similarity":
+        """The same pose with the template scaled by ``factor`` about a template-frame point."""
+        c = self.apply(np.asarray(about_template, float)[None])[0]
+        s = self.scale * factor
+        return Similarity(self.R, c - s * self.R @ np.asarray(about_template, float), s)
+
+    def to_json(self) -> dict:
+        return {"R": self.R.tolist(), "t": self.t.tolist(), "scale": float(self.scale),
+                "matrix": self.matrix().tolist(), "convention": "x_cam = scale * R @ x_template + t"}
 
 
-def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> Similarity3:
+def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> Similarity:
     """Least-squares similarity (Umeyama 1991) of corresponding (n, 3) point sets; rigid if not ``with_scale``.
 
     The landmark-weighted alignment of the fit is :func:`workbench.fit.alignment.horn_similarity`
@@ -158,7 +193,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> Similarity3:
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     R = U @ D @ Vt
     s = float(np.trace(np.diag(S) @ D) / np.mean(np.sum(a * a, 1))) if with_scale else 1.0
-    return Similarity3(s, R, cd - s * R @ cs)
+    return Similarity(R, cd - s * R @ cs, s)
 
 
 # ----------------------------------------------------------------------------- Open3D boundary

@@ -20,7 +20,8 @@ import numpy as np
 from workbench.geometry import boundary_vertices
 
 from workbench import log
-from workbench.fit.alignment import Similarity, box_scale, horn_similarity
+from workbench.geometry import Similarity
+from workbench.fit.alignment import box_scale, horn_similarity
 from workbench.fit.deformation import FitConfig, FitResult, fit_template
 from workbench.io import KEY_POINT_NAMES, Capture
 from workbench.stereo.fill import FillPoints, fill_points

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from workbench.affect import library as affect
-from workbench.fit.alignment import Similarity
+from workbench.geometry import Similarity
 from workbench.template import MESHES_DIR, REGION_NAMES
 
 

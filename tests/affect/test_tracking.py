@@ -76,7 +76,7 @@ def test_learn_mapping_recovers_a_nonnegative_matrix():
 def template_person(template):
     """The template itself as the person, 620 mm in front of a 1000 px camera."""
     from workbench.affect.library import load_library
-    from workbench.fit.alignment import Similarity
+    from workbench.geometry import Similarity
 
     sim = Similarity(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 620.0]), 1.0)
     face = sim.apply(np.asarray(template.vertices_mm, float))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from workbench import io
-from workbench.fit.alignment import Similarity
+from workbench.geometry import Similarity
 
 PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from workbench.fit.alignment import Similarity, box_scale, horn_similarity, project
+from workbench.geometry import Similarity
+from workbench.fit.alignment import box_scale, horn_similarity, project
 from workbench.types import StageError
 
 

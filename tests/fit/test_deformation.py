@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from workbench.fit.alignment import Similarity, horn_similarity
+from workbench.geometry import Similarity
+from workbench.fit.alignment import horn_similarity
 from workbench.fit.deformation import FitConfig, _fit_alpha_paper, _solve_alpha_similarity, fit_template
 from workbench.io import KEY_POINT_NAMES
 from workbench.types import StageError

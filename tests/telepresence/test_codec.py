@@ -20,7 +20,7 @@ import pytest
 from workbench.affect import library as affect
 from workbench.telepresence import codec as tp
 from workbench.telepresence.server import LiveServer
-from workbench.fit.alignment import Similarity
+from workbench.geometry import Similarity
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--no-first-run", "--disable-background-networking",

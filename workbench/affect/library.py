@@ -901,7 +901,7 @@ class FittedFace:
     """The fitted face of a reconstruct output folder, checked against its template.
 
     vertices_cam_mm : (n, 3) float64, left-camera frame, mm, the template's vertex order
-    sim             : camera_from_template similarity (``workbench.fit.alignment.Similarity``)
+    sim             : camera_from_template similarity (``workbench.geometry.Similarity``)
     """
 
     name: str
@@ -917,7 +917,7 @@ def read_fitted_face(rdir) -> FittedFace:
     template params.json names; CaptureError naming the file and field otherwise. The one reader
     that animate, telepresence and the tracker share."""
     from workbench import io
-    from workbench.fit.alignment import Similarity
+    from workbench.geometry import Similarity
     from workbench.template import load_template
 
     rdir = Path(rdir)
@@ -954,7 +954,7 @@ def emotion_frames(library: EmotionLibrary, template, face_cam, cam_from_templat
     library : EmotionLibrary, on ``template``'s variant
     template : Template
     face_cam : (n, 3) float, fitted neutral face, left-camera frame, template connectivity
-    cam_from_template : workbench.fit.alignment.Similarity
+    cam_from_template : workbench.geometry.Similarity
     method : "percentage" or "deformation"
     emotions : iterable of names, optional (default all of the library's)
 

@@ -353,8 +353,8 @@ def _sparse_errors(truth: _Truth, rec) -> dict:
 
     gv, gf = truth.gt.mesh_vertices_mm, truth.gt.mesh_faces
     pts = np.asarray(rec.points_cam_mm, float)
-    s, R, t = umeyama(np.asarray(rec.landmarks_cam_mm, float), truth.five_points_mm, True)
-    moved = align_scan_to_mesh(s * pts @ R.T + t, gv, gf, with_scale=True)
+    moved = align_scan_to_mesh(umeyama(np.asarray(rec.landmarks_cam_mm, float), truth.five_points_mm, True).apply(pts),
+                               gv, gf, with_scale=True)
     return {"as_is": _stats(point_to_surface_mm(pts, gv, gf)),
             "similarity": _stats(point_to_surface_mm(moved, gv, gf))}
 
@@ -365,8 +365,7 @@ def _landmark_errors(truth: _Truth, rec) -> dict:
 
     pred = np.asarray(rec.vertices_cam_mm, float)[[rec.template.key_points[k] for k in KEY_POINT_NAMES]]
     d = np.linalg.norm(pred - truth.five_points_mm, axis=1)
-    s, R, t = umeyama(pred, truth.five_points_mm, True)
-    d_sim = np.linalg.norm(s * pred @ R.T + t - truth.five_points_mm, axis=1)
+    d_sim = np.linalg.norm(umeyama(pred, truth.five_points_mm, True).apply(pred) - truth.five_points_mm, axis=1)
     return {"as_is": {"mean": float(d.mean()), "max": float(d.max()),
                       "per_point": {k: float(v) for k, v in zip(KEY_POINT_NAMES, d)}},
             "similarity": {"mean": float(d_sim.mean()), "max": float(d_sim.max())}}

@@ -55,8 +55,8 @@ def align_scan_to_mesh(scan: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     scan = _checks.as_array(scan, "scan", (-1, 3))
     T = np.eye(4)
     if init_pairs is not None:
-        s0, R0, t0 = umeyama(np.asarray(init_pairs[0], float), np.asarray(init_pairs[1], float), with_scale)
-        T[:3, :3], T[:3, 3] = s0 * R0, t0
+        T0 = umeyama(np.asarray(init_pairs[0], float), np.asarray(init_pairs[1], float), with_scale)
+        T[:3, :3], T[:3, 3] = T0.scale * T0.R, T0.t
         with_scale = False
     mesh = to_open3d(vertices, faces)
     levels = 0

@@ -11,7 +11,6 @@ from workbench._lazy import lazy_exports
 
 _EXPORTS = {
     # alignment
-    "Similarity": "alignment",
     "box_scale": "alignment",
     "horn_similarity": "alignment",
     "project": "alignment",

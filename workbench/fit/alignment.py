@@ -1,60 +1,16 @@
 """Template-to-camera similarity: Horn's closed form from five landmarks, and the box scale.
 
-Paper §2.5. ``Similarity`` maps template-frame millimetres to the left-camera frame
+Paper §2.5. :class:`workbench.geometry.Similarity` maps template-frame millimetres to the left-camera frame
 (OpenCV axes; mm for calibrated rigs, unit-baseline units for general rigs):
 ``x_cam = scale * R @ x_template + t``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from workbench import _checks
+from workbench.geometry import Similarity
 from workbench.types import StageError
-
-
-@dataclass(frozen=True, eq=False)
-class Similarity:
-    """cam_from_template similarity: x_cam = scale * R x_template + t.
-
-    R : (3, 3) rotation; t : (3,) in camera units; scale : camera units per template mm
-    """
-
-    R: np.ndarray
-    t: np.ndarray
-    scale: float
-
-    def __post_init__(self):
-        _checks.set_readonly(self, "R", (3, 3))
-        _checks.set_readonly(self, "t", (3,))
-        if not np.isfinite(self.scale) or self.scale <= 0:
-            raise ValueError(f"scale must be positive and finite; got {self.scale}")
-
-    def apply(self, points: np.ndarray) -> np.ndarray:
-        """(n, 3) template mm -> (n, 3) camera frame."""
-        return self.scale * np.asarray(points, float) @ self.R.T + self.t
-
-    def inverse_apply(self, points: np.ndarray) -> np.ndarray:
-        """(n, 3) camera frame -> (n, 3) template mm."""
-        return (np.asarray(points, float) - self.t) @ self.R / self.scale
-
-    def matrix(self) -> np.ndarray:
-        """(4, 4) homogeneous cam_from_template."""
-        M = np.eye(4)
-        M[:3, :3] = self.scale * self.R
-        M[:3, 3] = self.t
-        return M
-
-    def rescaled(self, factor: float, about_template: np.ndarray) -> "Similarity":
-        """The same pose with the template scaled by ``factor`` about a template-frame point."""
-        c = self.apply(np.asarray(about_template, float)[None])[0]
-        s = self.scale * factor
-        return Similarity(self.R, c - s * self.R @ np.asarray(about_template, float), s)
-
-    def to_json(self) -> dict:
-        return {"R": self.R.tolist(), "t": self.t.tolist(), "scale": float(self.scale),
-                "matrix": self.matrix().tolist(), "convention": "x_cam = scale * R @ x_template + t"}
 
 
 def horn_similarity(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None,
