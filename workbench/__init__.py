@@ -22,6 +22,10 @@ import importlib
 import logging
 
 __version__ = "0.1.0"
+THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+                   "VECLIB_MAXIMUM_THREADS")
+"""The environment variables that set the compute threads of BLAS, OpenMP (Open3D) and numexpr;
+they act only when set before numpy is imported (see :mod:`workbench.cli`)."""
 log = logging.getLogger("workbench")
 
 _EXPORTS = {

@@ -82,9 +82,13 @@ def reconstruct(capture, *, matcher: str = "relaxation", fit: str = "fine", temp
     from workbench.pipeline import build_config, reconstruct as _reconstruct
     from workbench.geometry import to_open3d, to_open3d_points
 
-    _checks.check_choice(matcher, "matcher", ("svd", "relaxation", "sift"))
-    _checks.check_choice(fit, "fit", ("none", "paper", "joint", "fine"))
-    _checks.check_choice(template, "template", ("full", "paper"))
+    from workbench.fit.deformation import FIT_MODES
+    from workbench.stereo.matching import METHODS
+    from workbench.template import TEMPLATE_VARIANTS
+
+    _checks.check_choice(matcher, "matcher", METHODS)
+    _checks.check_choice(fit, "fit", FIT_MODES)
+    _checks.check_choice(template, "template", TEMPLATE_VARIANTS)
     if landmarks is not None:
         _checks.check_choice(landmarks, "landmarks", ("file", "auto"))
     if isinstance(capture, (str, Path)):

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import workbench
 from workbench.eval import benchmark as bm
 
 REPO = Path(__file__).resolve().parents[2]
@@ -123,7 +124,7 @@ def test_two_workers_give_identical_results(local_run, tiny_dataset, tmp_path, p
 def test_dask_local_cluster_gives_identical_results(local_run, tiny_dataset, tmp_path, pipeline):
     distributed = pytest.importorskip("dask.distributed", reason="dask not installed: pip install 'workbench[dask]'")
     _, s1 = local_run
-    env = {v: "1" for v in bm.THREAD_ENV_VARS}
+    env = {v: "1" for v in workbench.THREAD_ENV_VARS}
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   env=env) as cluster:
         s3 = pipeline.run(tiny_dataset, tmp_path, CONFIG, scheduler=cluster.scheduler_address, report=False,

@@ -13,13 +13,13 @@ import importlib
 import os
 import sys
 
+from workbench import THREAD_ENV_VARS  # workbench itself imports no numpy
+
 # The commands run the method on one compute thread, as its speed is stated (a ratio to one-
 # thread SIFT): its dense algebra is small (468 x 468 at most), where BLAS threads on a few
 # cores only contend (measured: the fit 2x slower with OpenBLAS's default threads on 2 cores).
 # Set before any command imports numpy; a value the user exported wins.
 # (the measuring commands force them; benchmark's local workers inherit them)
-THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-                   "VECLIB_MAXIMUM_THREADS")
 for _var in THREAD_ENV_VARS:
     os.environ.setdefault(_var, "1")
 

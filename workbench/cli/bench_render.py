@@ -30,7 +30,7 @@ from workbench.cli._paths import REPO
 
 import os
 
-from workbench.cli import THREAD_ENV_VARS
+from workbench import THREAD_ENV_VARS
 
 for _var in THREAD_ENV_VARS:   # forced, not defaulted: the figures are one-thread figures
     os.environ[_var] = "1"

@@ -37,6 +37,9 @@ from pathlib import Path
 
 
 from workbench import io, log
+from workbench.fit.deformation import FIT_MODES
+from workbench.stereo.matching import CORNER_MATCHERS
+from workbench.template import TEMPLATE_VARIANTS
 from workbench.eval.benchmark import (
     SMOOTHING_VARIANTS, VARIANTS, BenchmarkConfig, SubjectResult, bar_chart_png, iter_results,
     list_subjects, summarize)
@@ -280,11 +283,11 @@ def main(argv=None) -> int:
     ap.add_argument("dataset", type=Path, nargs="?", default=DEFAULT_DATASET,
                     help="folder of subject folders with capture/ and gt/ (default: %(default)s)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
-    ap.add_argument("--matcher", default=BenchmarkConfig.matcher, choices=["svd", "relaxation"],
+    ap.add_argument("--matcher", default=BenchmarkConfig.matcher, choices=CORNER_MATCHERS,
                     help="corner matcher of the method (default: %(default)s, as pipelines/reconstruct.py)")
-    ap.add_argument("--fit", default=BenchmarkConfig.fit, choices=["none", "paper", "joint", "fine"],
+    ap.add_argument("--fit", default=BenchmarkConfig.fit, choices=FIT_MODES,
                     help="parameter estimation mode; none = alignment only (default: %(default)s)")
-    ap.add_argument("--template", default=BenchmarkConfig.template, choices=["full", "paper"],
+    ap.add_argument("--template", default=BenchmarkConfig.template, choices=TEMPLATE_VARIANTS,
                     help="template resolution (default: %(default)s)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                     help="local worker processes (default: the CPU count, %(default)s)")

@@ -19,7 +19,7 @@ from workbench.cli._paths import REPO
 
 import os
 
-from workbench.cli import THREAD_ENV_VARS
+from workbench import THREAD_ENV_VARS
 
 for _v in THREAD_ENV_VARS:   # forced: the figures are one-thread figures
     os.environ[_v] = "1"
@@ -43,7 +43,6 @@ from workbench.stereo import two_view as stereo
 from workbench.types import StageError
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "stereo_dev"
-MATCHERS = ("svd", "relaxation", "sift")
 
 
 def _best_scale_distance(gt, result) -> float:
@@ -61,7 +60,7 @@ def measure_captures(data: Path) -> list[dict]:
     for subject in sorted(p for p in data.iterdir() if (p / "capture").is_dir()):
         cap = io.read_capture(subject)
         gt = evaluation.read_ground_truth(subject)
-        for method in MATCHERS:
+        for method in matching.METHODS:
             cfg = stereo.StereoConfig(matching=dataclasses.replace(matching.MatchingConfig(), method=method))
             t = time.perf_counter()
             try:
@@ -94,7 +93,7 @@ def measure_scaling(subject: Path, sizes=(250, 500, 1000, 2000), repeats: int = 
     for n in sizes:
         cap, (gl, cl, gr, cr) = _corner_set(subject, n)
         shift = np.array([np.median(cr[:, 0]) - np.median(cl[:, 0]), 0.0])
-        for method in ("svd", "relaxation"):
+        for method in matching.CORNER_MATCHERS:
             cfg = dataclasses.replace(matching.MatchingConfig(), method=method)
             ts = []
             for _ in range(repeats):
@@ -136,7 +135,7 @@ def main(argv=None) -> int:
               f"{t.get('segmentation', 0):>7.3f}{corn:>7.3f}{mt:>8.3f}{t.get('verification', 0):>8.3f}"
               f"{t.get('depth', 0):>8.3f}{r['total_s']:>8.3f}")
     print("\nMedian over captures (targets: matches >= 400, >= 98 % within 1.5 px, parallel surf <= 1.0 mm, IoU >= 0.9)")
-    for method in MATCHERS:
+    for method in matching.METHODS:
         ok = [r for r in rows if r["matcher"] == method and "error" not in r]
         if not ok:
             print(f"{method:<11} all failed")

@@ -31,6 +31,9 @@ from pathlib import Path
 
 
 from workbench import io, log
+from workbench.fit.deformation import FIT_MODES
+from workbench.stereo.matching import METHODS
+from workbench.template import TEMPLATE_VARIANTS
 from workbench.texture import texturing
 from workbench.types import StageError
 
@@ -99,10 +102,10 @@ def main(argv=None) -> int:
     ap.add_argument("capture_dir", type=Path,
                     help="capture folder (left.png, right.png, calib.json; landmarks.json unless --landmarks auto)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
-    ap.add_argument("--matcher", default="relaxation", choices=["svd", "relaxation", "sift"], help="corner matcher (default: %(default)s)")
-    ap.add_argument("--fit", default="fine", choices=["none", "paper", "joint", "fine"],
+    ap.add_argument("--matcher", default="relaxation", choices=METHODS, help="corner matcher (default: %(default)s)")
+    ap.add_argument("--fit", default="fine", choices=FIT_MODES,
                     help="parameter estimation mode; none = alignment only (default: %(default)s)")
-    ap.add_argument("--template", default="full", choices=["full", "paper"], help="template resolution (default: %(default)s)")
+    ap.add_argument("--template", default="full", choices=TEMPLATE_VARIANTS, help="template resolution (default: %(default)s)")
     ap.add_argument("--landmarks", default=None, choices=["file", "auto"],
                     help="the five key points: the capture's landmarks.json, or found automatically (needs "
                          "pip install '.[auto]'); default: file, auto when the capture has no landmarks.json")

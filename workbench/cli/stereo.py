@@ -35,6 +35,7 @@ import numpy as np
 
 
 from workbench import io, log
+from workbench.stereo.matching import METHODS
 
 DEFAULT_CAPTURE = REPO.parent / "shared" / "data" / "stereo_dev" / "subject_01"
 
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
                         "parent); default %(default)s")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder; default reports/stereo_<capture name>_<matcher>")
-    p.add_argument("--matcher", choices=("svd", "relaxation", "sift"), default="relaxation",
+    p.add_argument("--matcher", choices=METHODS, default="relaxation",
                    help="svd (Pilu), relaxation (Zhang et al.) or sift (reference baseline); default %(default)s")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

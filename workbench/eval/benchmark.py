@@ -39,9 +39,11 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from workbench import THREAD_ENV_VARS, _checks
+from workbench.fit.deformation import FIT_MODES
 from workbench.geometry import umeyama
-
-from workbench import _checks
+from workbench.stereo.matching import CORNER_MATCHERS
+from workbench.template import TEMPLATE_VARIANTS
 from workbench.pipeline import build_config
 from workbench.types import StageError
 
@@ -51,14 +53,9 @@ __all__ = [
     "bar_chart_png",
 ]
 
-MATCHERS = ("svd", "relaxation")
-FIT_MODES = ("none", "paper", "joint", "fine")
-TEMPLATES = ("full", "paper")
 SMOOTHING_VARIANTS = ("loop", "ls3loop", "butterfly", "taubin")
 """Smoothed meshes measured: three subdivision schemes (1 iteration) and Taubin fairing."""
 
-THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                   "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
 TIMING_KEYS = ("timings_s", "execution")
 """Keys whose values depend on the machine and the run (removed by :func:`strip_timings`)."""
 
@@ -88,9 +85,9 @@ class BenchmarkConfig:
     fairing_steps: int = 10
 
     def __post_init__(self):
-        _checks.check_choice(self.matcher, "matcher", MATCHERS)
+        _checks.check_choice(self.matcher, "matcher", CORNER_MATCHERS)
         _checks.check_choice(self.fit, "fit", FIT_MODES)
-        _checks.check_choice(self.template, "template", TEMPLATES)
+        _checks.check_choice(self.template, "template", TEMPLATE_VARIANTS)
         if not (isinstance(self.match_tolerance_px, (int, float)) and self.match_tolerance_px > 0):
             raise ValueError(f"match_tolerance_px must be > 0; got {self.match_tolerance_px!r}")
 
@@ -490,7 +487,7 @@ def _clean(obj):
 def worker_setup() -> None:
     """One compute thread per worker process (OpenCV; BLAS/OpenMP through threadpoolctl if present).
 
-    The environment variables in ``THREAD_ENV_VARS`` only act before numpy is imported, so
+    The environment variables in ``workbench.THREAD_ENV_VARS`` only act before numpy is imported, so
     :func:`iter_results` also sets them for the local worker processes it starts.
     """
     import cv2

@@ -14,6 +14,7 @@ _EXPORTS = {
     "CornersConfig": "corners",
     "detect_corners": "corners",
     # matching
+    "CORNER_MATCHERS": "matching",
     "METHODS": "matching",
     "Matches": "matching",
     "MatchingConfig": "matching",

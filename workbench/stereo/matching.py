@@ -51,9 +51,11 @@ import numpy as np
 
 from workbench import _checks
 
-__all__ = ["METHODS", "MatchingConfig", "Matches", "match_corners", "patch_vectors"]
+__all__ = ["CORNER_MATCHERS", "METHODS", "MatchingConfig", "Matches", "match_corners", "patch_vectors"]
 
-METHODS = ("svd", "relaxation", "sift")
+CORNER_MATCHERS = ("svd", "relaxation")
+"""The paper's matchers of Harris corners (:func:`match_corners`)."""
+METHODS = CORNER_MATCHERS + ("sift",)
 """Matchers. ``"sift"`` is the reference baseline (OpenCV SIFT + Lowe's ratio test), not
 part of the paper's method; it brings its own keypoints (see :func:`workbench.stereo.two_view`)."""
 
@@ -415,7 +417,7 @@ def match_corners(
     ([0, 1, 2], [0, 1, 2])
     """
     config = config or MatchingConfig()
-    if config.method not in ("svd", "relaxation"):
+    if config.method not in CORNER_MATCHERS:
         raise ValueError(f"config.method must be 'svd' or 'relaxation' for corner matching; got {config.method!r}")
     for name, g in (("gray_left", gray_left), ("gray_right", gray_right)):
         if np.ndim(g) != 2 or np.asarray(g).dtype != np.uint8:
