@@ -181,7 +181,7 @@ def render_clip(recon, script):
         img = rendering.render_mesh(X, rec.template.faces, uvs=rec.template.uvs, texture=tex, view="camera",
                                     frame="camera", camera={"K": cal.K_left, "width": cal.image_size_px[0],
                                                             "height": cal.image_size_px[1],
-                                                            "cam_from_mesh": np.eye(4)})
+                                                            "cam_from_world": np.eye(4)})
         frames.append(np.ascontiguousarray(img[:, :, ::-1]))
         truth.append((np.asarray(w, float), R))
     return frames, truth

@@ -341,7 +341,7 @@ def _oblique_cameras(v):
         M = np.eye(4)
         M[:3, :3] = np.stack([x, np.cross(z, x), z])
         M[:3, 3] = -M[:3, :3] @ eye
-        cams.append(dict(K=[[900.0, 0, 319.5], [0, 900, 239.5], [0, 0, 1]], width=640, height=480, cam_from_mesh=M))
+        cams.append(dict(K=[[900.0, 0, 319.5], [0, 900, 239.5], [0, 0, 1]], width=640, height=480, cam_from_world=M))
     return cams
 
 
@@ -458,3 +458,17 @@ def test_visible_surface_matches_render_layers():
     hits = visible_surface(v, f, res.camera)
     np.testing.assert_array_equal(hits.triangle_ids, res.triangle_ids)
     np.testing.assert_allclose(hits.depth_mm[res.coverage_mask], res.depth_mm[res.coverage_mask], rtol=1e-7)
+
+
+def test_camera_given_as_view_camera_or_dict_renders_the_same():
+    from workbench.render.camera import ViewCamera
+
+    v, f = _face_like()
+    M = np.eye(4)
+    M[:3, 3] = [5.0, -3.0, 450.0]
+    K = np.array([[800.0, 0, 159.5], [0, 800, 119.5], [0, 0, 1]])
+    as_dict = rendering.render_mesh(v, f, view="camera", camera=dict(K=K, width=320, height=240, cam_from_world=M))
+    as_cam = rendering.render_mesh(v, f, view="camera", camera=ViewCamera(K, M, 320, 240))
+    assert as_dict.std() > 10 and np.array_equal(as_dict, as_cam)
+    with pytest.raises(ValueError, match="equal the camera's 320x240"):
+        rendering.render_mesh(v, f, view="camera", camera=ViewCamera(K, M, 320, 240), width=640)

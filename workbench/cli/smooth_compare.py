@@ -141,7 +141,7 @@ def _template_axes(v: np.ndarray, frame: str) -> np.ndarray:
 def _closeup_camera(v_ref: np.ndarray, width: int, height: int, zoom: float = 3.2):
     """A camera of the ``left30`` orientation, ``zoom`` times closer-framed, centred on the point
     nearest the viewer (the nose tip of a face): the region where smoothing shows most."""
-    from workbench.render.camera import view_camera
+    from workbench.render.camera import ViewCamera, view_camera
 
     centre = 0.5 * (v_ref.min(0) + v_ref.max(0))
     cam = view_camera("left30", centre, width, height)
@@ -150,7 +150,7 @@ def _closeup_camera(v_ref: np.ndarray, width: int, height: int, zoom: float = 3.
     K = look.K.copy()
     K[0, 0] *= zoom
     K[1, 1] *= zoom
-    return {"K": K, "width": width, "height": height, "cam_from_mesh": look.cam_from_world}, cam
+    return ViewCamera(K, look.cam_from_world, width, height), cam
 
 
 def _colour_panels(meshes: dict, values: dict, vmin: float, vmax: float, cmap: str, frame_axes, w=360, h=400):

@@ -19,7 +19,8 @@ subject's left cheek. Framing is fixed: a vertical field of view of :data:`VERTI
 that spans :data:`REFERENCE_SIZE_MM` at the look-at point whatever the mesh, so renders of
 different runs compare pixel for pixel.
 
-``"camera"`` renders through a calibrated camera ``camera=dict(K=..., width=..., height=...)``,
+``"camera"`` renders through a calibrated camera, a :class:`ViewCamera` or
+``camera=dict(K=..., width=..., height=...)``,
 optionally with OpenCV lens distortion ``dist`` ([k1, k2, p1, p2, k3]): a mesh vertex at ``X``
 in that camera's frame lands where ``cv2.projectPoints`` puts it (without distortion
 ``u = fx X/Z + cx``), so a render overlays the raw photo.
@@ -182,11 +183,18 @@ def view_camera(
     return ViewCamera(K, cam_from_world, width, height)
 
 
-def calibrated_camera(camera: dict, width=None, height=None) -> ViewCamera:
-    """The :class:`ViewCamera` of a ``camera`` dict (``K``, ``width``, ``height``, optional
-    ``cam_from_mesh`` (4, 4) and ``dist`` (5,)); ValueError naming what is wrong."""
+def calibrated_camera(camera, width=None, height=None) -> ViewCamera:
+    """The :class:`ViewCamera` of ``camera``: a ViewCamera itself, or a dict of ``K``, ``width``,
+    ``height``, optional ``cam_from_world`` (4, 4; world = the frame of the mesh, default identity)
+    and ``dist`` (5,); ValueError naming what is wrong."""
+    if isinstance(camera, ViewCamera):
+        if (width is not None and width != camera.width) or (height is not None and height != camera.height):
+            raise ValueError(f"width, height must be omitted or equal the camera's {camera.width}x{camera.height} "
+                             f"for view='camera'; got {width}x{height}")
+        return camera
     if not isinstance(camera, dict):
-        raise ValueError(f"camera must be a dict with K, width, height for view='camera'; got {type(camera).__name__}")
+        raise ValueError(f"camera must be a ViewCamera or a dict with K, width, height for view='camera'; "
+                         f"got {type(camera).__name__}")
     missing = {"K", "width", "height"} - set(camera)
     if missing:
         raise ValueError(f"camera is missing keys {sorted(missing)}; got keys {sorted(camera)}")
@@ -196,10 +204,10 @@ def calibrated_camera(camera: dict, width=None, height=None) -> ViewCamera:
     K = _checks.as_array(camera["K"], "camera['K']", (3, 3))
     if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[0, 1]) > 1e-9 or np.any(K[2] != [0, 0, 1]):
         raise ValueError(f"camera['K'] must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0; got {K.tolist()}")
-    cam_from_mesh = _checks.as_array(camera.get("cam_from_mesh", np.eye(4)), "camera['cam_from_mesh']", (4, 4))
+    cam_from_world = _checks.as_array(camera.get("cam_from_world", np.eye(4)), "camera['cam_from_world']", (4, 4))
     dist = camera.get("dist")
     dist = np.zeros(5) if dist is None else _checks.as_array(np.ravel(dist), "camera['dist']", (5,))
-    return ViewCamera(K, cam_from_mesh, cw, ch, dist)
+    return ViewCamera(K, cam_from_world, cw, ch, dist)
 
 
 def check_size(width, height) -> tuple[int, int]:

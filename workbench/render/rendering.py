@@ -529,10 +529,10 @@ def render_mesh(
     frame : {"template", "camera"}, optional
         Frame of ``vertices`` and ``point_cloud``; default "camera" for ``view="camera"``,
         else "template". ``view="camera"`` needs "camera".
-    camera : dict, optional
-        For ``view="camera"``: ``K`` (3, 3) px, ``width``, ``height`` px, optionally ``dist``
-        (5,) OpenCV distortion of the raw image, and ``cam_from_mesh`` (4, 4), mm, for a mesh
-        given in another frame (default identity).
+    camera : ViewCamera or dict, optional
+        For ``view="camera"``: a :class:`workbench.render.camera.ViewCamera`, or ``K`` (3, 3) px,
+        ``width``, ``height`` px, optionally ``dist`` (5,) OpenCV distortion of the raw image, and
+        ``cam_from_world`` (4, 4), mm, for a mesh given in another frame (default identity).
     width, height : int, optional
         Image size for the standard views (default 640x480); for ``view="camera"`` omit them
         or give the camera's size.

@@ -1092,7 +1092,7 @@ class FrameRenderer:
             try:
                 return rendering.render_mesh(
                     v, faces, uvs=uvs, texture=tex, view="camera", frame="camera",
-                    camera={"K": cam.K, "width": cam.width, "height": cam.height, "cam_from_mesh": cam.cam_from_world})
+                    camera=cam)
             except (RuntimeError, OSError) as exc:
                 if self.renderer == "workbench":
                     raise
