@@ -15,7 +15,7 @@ The stages, by the paper's names: :mod:`workbench.stereo`, :mod:`workbench.fit`,
 :mod:`workbench.texture`, :mod:`workbench.affect`, :mod:`workbench.surface`,
 :mod:`workbench.render`, :mod:`workbench.report`, :mod:`workbench.eval`, :mod:`workbench.synth`,
 :mod:`workbench.acquire`, :mod:`workbench.telepresence`; shared: :mod:`workbench.io`,
-:mod:`workbench.geometry`, :mod:`workbench.types`. The ``workbench`` command is
+:mod:`workbench.geometry`, :mod:`workbench.conversions`, :mod:`workbench.types`. The ``workbench`` command is
 :mod:`workbench.cli`. Names below are imported on first use, so ``import workbench`` is cheap.
 """
 import importlib
