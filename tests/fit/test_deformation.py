@@ -120,7 +120,7 @@ def test_fine_mode_beats_joint_on_shapes_outside_the_model(template):
     """Truth = parametric shape + a smooth bump the parameters cannot express."""
     alpha, V, T, pts, lm = _scene(template, 4, noise_mm=0.2, n=900)
     bump = 2.5 * np.exp(-np.sum((V - V[template.key_points["nose_tip"]] - [25, 15, 0]) ** 2, 1) / (2 * 12.0 ** 2))
-    from workbench.fit.deformation import vertex_normals
+    from workbench.geometry import vertex_normals
 
     V2 = V + bump[:, None] * vertex_normals(V, template.faces)
     rng = np.random.default_rng(4)

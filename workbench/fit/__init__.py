@@ -23,7 +23,6 @@ _EXPORTS = {
     "FitResult": "deformation",
     "fit_template": "deformation",
     "uniform_laplacian": "deformation",
-    "vertex_normals": "deformation",
     # template_build
     "build_full_template": "template_build",
     "build_paper_template": "template_build",
