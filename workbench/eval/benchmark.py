@@ -43,6 +43,7 @@ from workbench import THREAD_ENV_VARS, _checks
 from workbench.fit.deformation import FIT_MODES
 from workbench.geometry import umeyama
 from workbench.stereo.matching import CORNER_MATCHERS
+from workbench.surface.smoothing import METHODS as SUBDIVISION_METHODS
 from workbench.template import TEMPLATE_VARIANTS
 from workbench.pipeline import build_config
 from workbench.types import StageError
@@ -53,7 +54,7 @@ __all__ = [
     "bar_chart_png",
 ]
 
-SMOOTHING_VARIANTS = ("loop", "ls3loop", "butterfly", "taubin")
+SMOOTHING_VARIANTS = (*SUBDIVISION_METHODS, "taubin")
 """Smoothed meshes measured: three subdivision schemes (1 iteration) and Taubin fairing."""
 
 TIMING_KEYS = ("timings_s", "execution")
