@@ -15,13 +15,17 @@ The stages, by the paper's names: :mod:`workbench.stereo`, :mod:`workbench.fit`,
 :mod:`workbench.texture`, :mod:`workbench.affect`, :mod:`workbench.surface`,
 :mod:`workbench.render`, :mod:`workbench.report`, :mod:`workbench.eval`, :mod:`workbench.synth`,
 :mod:`workbench.acquire`, :mod:`workbench.telepresence`; shared: :mod:`workbench.io`,
-:mod:`workbench.geometry`, :mod:`workbench.types`. The ``workbench`` command is
+:mod:`workbench.geometry`, :mod:`workbench.conversions`, :mod:`workbench.types`. The ``workbench`` command is
 :mod:`workbench.cli`. Names below are imported on first use, so ``import workbench`` is cheap.
 """
 import importlib
 import logging
 
 __version__ = "0.1.0"
+THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+                   "VECLIB_MAXIMUM_THREADS")
+"""The environment variables that set the compute threads of BLAS, OpenMP (Open3D) and numexpr;
+they act only when set before numpy is imported (see :mod:`workbench.cli`)."""
 log = logging.getLogger("workbench")
 
 _EXPORTS = {

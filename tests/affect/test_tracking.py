@@ -77,7 +77,7 @@ def test_learn_mapping_recovers_a_nonnegative_matrix():
 def template_person(template):
     """The template itself as the person, 620 mm in front of a 1000 px camera."""
     from workbench.affect.library import load_library
-    from workbench.fit.alignment import Similarity
+    from workbench.geometry import Similarity
 
     sim = Similarity(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 620.0]), 1.0)
     face = sim.apply(np.asarray(template.vertices_mm, float))
@@ -182,7 +182,7 @@ def render_clip(recon, script):
         img = rendering.render_mesh(X, rec.template.faces, uvs=rec.template.uvs, texture=tex, view="camera",
                                     frame="camera", camera={"K": cal.K_left, "width": cal.image_size_px[0],
                                                             "height": cal.image_size_px[1],
-                                                            "cam_from_mesh": np.eye(4)})
+                                                            "cam_from_world": np.eye(4)})
         frames.append(np.ascontiguousarray(img[:, :, ::-1]))
         truth.append((np.asarray(w, float), R))
     return frames, truth

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from workbench.fit.alignment import Similarity, horn_similarity
+from workbench.geometry import Similarity
+from workbench.fit.alignment import horn_similarity
 from workbench.fit.deformation import FitConfig, _fit_alpha_paper, _solve_alpha_similarity, fit_template
 from workbench.io import KEY_POINT_NAMES
 from workbench.types import StageError
@@ -119,7 +120,7 @@ def test_fine_mode_beats_joint_on_shapes_outside_the_model(template):
     """Truth = parametric shape + a smooth bump the parameters cannot express."""
     alpha, V, T, pts, lm = _scene(template, 4, noise_mm=0.2, n=900)
     bump = 2.5 * np.exp(-np.sum((V - V[template.key_points["nose_tip"]] - [25, 15, 0]) ** 2, 1) / (2 * 12.0 ** 2))
-    from workbench.fit.deformation import vertex_normals
+    from workbench.geometry import vertex_normals
 
     V2 = V + bump[:, None] * vertex_normals(V, template.faces)
     rng = np.random.default_rng(4)

@@ -21,7 +21,7 @@ from workbench.affect import library as affect
 from workbench import telepresence as tp
 from workbench.telepresence import bits
 from workbench.telepresence.server import LiveServer
-from workbench.fit.alignment import Similarity
+from workbench.geometry import Similarity
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--no-first-run", "--disable-background-networking",

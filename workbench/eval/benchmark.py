@@ -39,9 +39,12 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from workbench import THREAD_ENV_VARS, _checks
+from workbench.fit.deformation import FIT_MODES
 from workbench.geometry import umeyama
-
-from workbench import _checks
+from workbench.stereo.matching import CORNER_MATCHERS
+from workbench.surface.smoothing import METHODS as SUBDIVISION_METHODS
+from workbench.template import TEMPLATE_VARIANTS
 from workbench.pipeline import build_config
 from workbench.types import StageError
 
@@ -51,14 +54,9 @@ __all__ = [
     "bar_chart_png",
 ]
 
-MATCHERS = ("svd", "relaxation")
-FIT_MODES = ("none", "paper", "joint", "fine")
-TEMPLATES = ("full", "paper")
-SMOOTHING_VARIANTS = ("loop", "ls3loop", "butterfly", "taubin")
+SMOOTHING_VARIANTS = (*SUBDIVISION_METHODS, "taubin")
 """Smoothed meshes measured: three subdivision schemes (1 iteration) and Taubin fairing."""
 
-THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                   "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
 TIMING_KEYS = ("timings_s", "execution")
 """Keys whose values depend on the machine and the run (removed by :func:`strip_timings`)."""
 
@@ -88,9 +86,9 @@ class BenchmarkConfig:
     fairing_steps: int = 10
 
     def __post_init__(self):
-        _checks.check_choice(self.matcher, "matcher", MATCHERS)
+        _checks.check_choice(self.matcher, "matcher", CORNER_MATCHERS)
         _checks.check_choice(self.fit, "fit", FIT_MODES)
-        _checks.check_choice(self.template, "template", TEMPLATES)
+        _checks.check_choice(self.template, "template", TEMPLATE_VARIANTS)
         if not (isinstance(self.match_tolerance_px, (int, float)) and self.match_tolerance_px > 0):
             raise ValueError(f"match_tolerance_px must be > 0; got {self.match_tolerance_px!r}")
 
@@ -353,8 +351,8 @@ def _sparse_errors(truth: _Truth, rec) -> dict:
 
     gv, gf = truth.gt.mesh_vertices_mm, truth.gt.mesh_faces
     pts = np.asarray(rec.points_cam_mm, float)
-    s, R, t = umeyama(np.asarray(rec.landmarks_cam_mm, float), truth.five_points_mm, True)
-    moved = align_scan_to_mesh(s * pts @ R.T + t, gv, gf, with_scale=True)
+    moved = align_scan_to_mesh(umeyama(np.asarray(rec.landmarks_cam_mm, float), truth.five_points_mm, True).apply(pts),
+                               gv, gf, with_scale=True)
     return {"as_is": _stats(point_to_surface_mm(pts, gv, gf)),
             "similarity": _stats(point_to_surface_mm(moved, gv, gf))}
 
@@ -365,8 +363,7 @@ def _landmark_errors(truth: _Truth, rec) -> dict:
 
     pred = np.asarray(rec.vertices_cam_mm, float)[[rec.template.key_points[k] for k in KEY_POINT_NAMES]]
     d = np.linalg.norm(pred - truth.five_points_mm, axis=1)
-    s, R, t = umeyama(pred, truth.five_points_mm, True)
-    d_sim = np.linalg.norm(s * pred @ R.T + t - truth.five_points_mm, axis=1)
+    d_sim = np.linalg.norm(umeyama(pred, truth.five_points_mm, True).apply(pred) - truth.five_points_mm, axis=1)
     return {"as_is": {"mean": float(d.mean()), "max": float(d.max()),
                       "per_point": {k: float(v) for k, v in zip(KEY_POINT_NAMES, d)}},
             "similarity": {"mean": float(d_sim.mean()), "max": float(d_sim.max())}}
@@ -491,7 +488,7 @@ def _clean(obj):
 def worker_setup() -> None:
     """One compute thread per worker process (OpenCV; BLAS/OpenMP through threadpoolctl if present).
 
-    The environment variables in ``THREAD_ENV_VARS`` only act before numpy is imported, so
+    The environment variables in ``workbench.THREAD_ENV_VARS`` only act before numpy is imported, so
     :func:`iter_results` also sets them for the local worker processes it starts.
     """
     import cv2

@@ -26,7 +26,8 @@ import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from workbench import _checks
-from workbench.fit.alignment import Similarity, horn_similarity
+from workbench.conversions import skew
+from workbench.geometry import Similarity
 from workbench.fit.correspondence import Correspondence, CorrespondenceConfig, hungarian_correspondence
 from workbench.template import Template
 from workbench.surface.closest import MeshScene
@@ -117,11 +118,13 @@ def _fit_alpha_paper(template: Template, D: np.ndarray, vidx, targets, normals=N
 
 
 def _rodrigues(om: np.ndarray) -> np.ndarray:
+    """Rotation of the rotation vector ``om``. Kept apart from :func:`workbench.conversions.rodrigues`:
+    it rounds ``((1 - cos) K) @ K``, not ``(1 - cos) (K @ K)``, so the last bit differs (on ~15 %
+    of random inputs) and the fit's outputs are pinned byte-identical."""
     th = float(np.linalg.norm(om))
     if th < 1e-12:
         return np.eye(3)
-    k = om / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    Kx = skew(om / th)
     return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
 
 
@@ -150,7 +153,7 @@ def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: S
         d = x_now - c0
         cols = [Dx] if fit_alpha else []
         if n_sim:
-            cols += [-_skew(d), np.broadcast_to(np.eye(3), (len(d), 3, 3))]
+            cols += [-skew(d), np.broadcast_to(np.eye(3), (len(d), 3, 3))]
             if n_sim == 7:
                 cols.append(d[:, :, None])
         J = np.concatenate(cols, axis=2)                                   # (m, 3, p + n_sim)
@@ -206,13 +209,6 @@ def _landmark_rows(template: Template, D, kp_idx, offsets, T: Similarity, landma
     idx = np.r_[kp_idx, kp_idx]
     normals = np.vstack([u1, u2])
     return D[idx], template.vertices_mm[idx] + offsets[idx], np.vstack([c, c]), normals, config.landmark_weight
-
-
-def _skew(d: np.ndarray) -> np.ndarray:
-    """(m, 3) -> (m, 3, 3) cross-product matrices [d]x."""
-    z = np.zeros(len(d))
-    return np.stack([np.stack([z, -d[:, 2], d[:, 1]], 1), np.stack([d[:, 2], z, -d[:, 0]], 1),
-                     np.stack([-d[:, 1], d[:, 0], z], 1)], 1)
 
 
 def _refine_similarity_point_to_plane(T: Similarity, src, n_t, dst, kp_src, kp_dst,

@@ -12,13 +12,13 @@ from workbench.telepresence.receiver import ReceiverModel
 
 
 def video_camera(neutral_mm, width: int, height: int):
-    """The fixed camera of every video frame: ``rendering.view_camera("front")`` at the neutral
-    face's bounding-box centre, so head motion shows as motion (a per-frame "front" view would
-    re-centre each frame)."""
-    from workbench.render import rendering
+    """The fixed camera of every video frame: ``workbench.render.camera.view_camera("front")`` at the
+    neutral face's bounding-box centre, so head motion shows as motion (a per-frame "front" view
+    would re-centre each frame)."""
+    from workbench.render.camera import view_camera
 
     v = np.asarray(neutral_mm, float)
-    return rendering.view_camera("front", 0.5 * (v.min(0) + v.max(0)), width, height)
+    return view_camera("front", 0.5 * (v.min(0) + v.max(0)), width, height)
 
 
 @dataclass
@@ -48,7 +48,4 @@ class FrameRenderer:
         else:
             v = _checks.as_array(vertices_mm, "vertices_mm", (self.model.n_vertices, 3))
             faces, uvs, tex = np.asarray(self.model.faces), np.asarray(self.model.uvs), self.texture_rgb
-        cam = self.camera
-        return rendering.render_mesh(
-            v, faces, uvs=uvs, texture=tex, view="camera", frame="camera",
-            camera={"K": cam.K, "width": cam.width, "height": cam.height, "cam_from_mesh": cam.cam_from_world})
+        return rendering.render_mesh(v, faces, uvs=uvs, texture=tex, view="camera", frame="camera", camera=self.camera)

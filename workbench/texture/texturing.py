@@ -13,7 +13,7 @@ Two steps:
    projected into each camera with its lens model (``cv2.projectPoints`` with the capture's
    ``dist``: the photos are raw, distorted images), tested for facing the camera and for
    visibility against what that camera sees through its pixel centres
-   (:func:`workbench.render.rendering.visible_surface`, the renderer's ray casting, distortion
+   (:func:`workbench.render.visibility.visible_surface`, the renderer's ray casting, distortion
    included), and the image is sampled bilinearly. The visibility test compares the depth at
    which the pixel's own ray meets the texel's triangle plane with the depth of the first hit,
    so it carries no slope error from the texel not lying on the pixel centre. Texels seen by
@@ -171,8 +171,8 @@ class View:
 
     @property
     def camera(self):
-        """This view as a :class:`workbench.render.rendering.ViewCamera` whose world is the left frame."""
-        from workbench.render.rendering import ViewCamera
+        """This view as a :class:`workbench.render.camera.ViewCamera` whose world is the left frame."""
+        from workbench.render.camera import ViewCamera
 
         cam_from_left = np.eye(4)
         cam_from_left[:3, :3], cam_from_left[:3, 3] = self.R, self.t
@@ -181,7 +181,7 @@ class View:
 
     def project(self, points_left: np.ndarray) -> np.ndarray:
         """(k, 3) left-frame points -> (k, 2) raw image pixels (OpenCV, lens distortion included)."""
-        from workbench.render.rendering import project_cam
+        from workbench.render.camera import project_cam
 
         return project_cam(self.to_cam(np.asarray(points_left, float)), self.K,
                             self.dist if np.any(self.dist) else None)
@@ -507,10 +507,10 @@ def _uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> _UVRaster:
 def _first_hit_depth(scene, cam, used_vertices, need, want_normalised: bool = False):
     """(h, w) float64 first-hit depth Z of ``cam``'s pixel rays at the pixels ``need`` (h, w)
     bool marks inside the mesh's projected box, inf elsewhere: the rays and depths of
-    :func:`workbench.render.rendering.surface_depth` at those pixels. With ``want_normalised``
+    :func:`workbench.render.visibility.surface_depth` at those pixels. With ``want_normalised``
     also the rays' normalised image coordinates ``(xn, yn)`` as two flat (h * w,) float32
     images (0 where not cast), else None."""
-    from workbench.render.rendering import projected_box
+    from workbench.render.visibility import projected_box
 
     H, W = cam.height, cam.width
     depth = np.full(H * W, np.inf)
@@ -524,7 +524,7 @@ def _first_hit_depth(scene, cam, used_vertices, need, want_normalised: bool = Fa
         return depth.reshape(H, W), nxy
     ys += y0
     xs += x0
-    xn, yn = cam._normalised(xs.astype(np.float64), ys.astype(np.float64))
+    xn, yn = cam.normalised(xs.astype(np.float64), ys.astype(np.float64))
     R = cam.cam_from_world[:3, :3]
     dirs = xn[:, None] * R[0] + yn[:, None] * R[1] + R[2]          # ViewCamera.rays, written out
     hits = scene.cast(cam.eye, dirs, exact=False)
@@ -539,9 +539,10 @@ def depth_buffer(vertices_cam, faces, K, shape, dist=None) -> np.ndarray:
     """(h, w) float64 depth Z of the nearest mesh surface through each pixel centre, inf elsewhere.
 
     ``vertices_cam`` are in that camera's frame; ``dist`` (5,) is its OpenCV lens distortion
-    (the pixels are raw, distorted ones). Rays are cast by :func:`workbench.render.rendering.visible_surface`.
+    (the pixels are raw, distorted ones). Rays are cast by :func:`workbench.render.visibility.visible_surface`.
     """
-    from workbench.render.rendering import ViewCamera, visible_surface
+    from workbench.render.camera import ViewCamera
+    from workbench.render.visibility import visible_surface
 
     h, w = int(shape[0]), int(shape[1])
     cam = ViewCamera(np.asarray(K, float), np.eye(4), w, h, None if dist is None else np.asarray(dist, float))
@@ -734,7 +735,7 @@ def _view_level(view: View, level: int):
         return view.image_rgb, view.K, view.mask, view.camera
     import cv2
 
-    from workbench.render.rendering import ViewCamera
+    from workbench.render.camera import ViewCamera
 
     img = view.image_rgb.astype(np.float32)
     for _ in range(level):
@@ -773,7 +774,7 @@ def _median_below_zero(values_and_masks) -> bool:
 
 def _sample_rgb(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
     """(q, 2) float32 raw pixel positions -> (q, 3) float32 bilinear samples of a uint8 image,
-    border replicated: :func:`workbench.render.rendering.sample_bilinear` of the image as
+    border replicated: :func:`workbench.conversions.sample_bilinear` of the image as
     float32, converting only the box around the positions (the taps and the border stay the
     same: the box has a 2-px margin and keeps the image edge where it reaches it)."""
     import cv2
@@ -863,14 +864,6 @@ def _project_cam_f32(p_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.n
     out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
                                np.zeros(3), K, np.asarray(dist, np.float64))
     return out.reshape(-1, 2).astype(np.float32)
-
-
-def _bilinear(image_rgb: np.ndarray, px: np.ndarray) -> np.ndarray:
-    """(k, 2) OpenCV pixel positions -> (k, 3) float64 bilinear samples (border replicated);
-    :func:`workbench.render.rendering.sample_bilinear`."""
-    from workbench.render.rendering import sample_bilinear
-
-    return sample_bilinear(image_rgb, px).astype(np.float64)
 
 
 def push_pull_fill(image, known) -> np.ndarray:
@@ -1010,7 +1003,8 @@ def render_textured(vertices_left, faces, uvs, texture_rgb, view: View) -> tuple
     centre (lens distortion included), the UV of the hit point from its barycentrics
     (perspective-correct) and a bilinear texture lookup with texel centres at (j + 0.5) / S.
     """
-    from workbench.render.rendering import sample_bilinear, visible_surface
+    from workbench.conversions import sample_bilinear
+    from workbench.render.visibility import visible_surface
 
     v, f = check_mesh(vertices_left, faces)
     uv = _checks.as_array(uvs, "uvs", (len(v), 2))
