@@ -476,8 +476,6 @@ def _uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> _UVRaster:
     key = (int(S), h.hexdigest())
     hit = _UV_RASTERS.pop(key, None)
     if hit is None:
-        import scipy.sparse
-
         from workbench import cache
 
         disk_key = f"v{_UV_RASTER_VERSION}_{S}_{key[1]}"
