@@ -50,7 +50,9 @@ from workbench.types import StageError
 # used inside the bake: loaded with this module, so the first bake of a process times the bake
 import scipy.sparse  # noqa: E402,F401
 import workbench.cache  # noqa: E402,F401
-import workbench.render.rendering  # noqa: E402,F401
+import workbench.render.camera  # noqa: E402,F401
+import workbench.render.visibility  # noqa: E402,F401
+import workbench.surface.closest  # noqa: E402,F401
 
 UV_SOURCES = ("template", "xatlas")
 
