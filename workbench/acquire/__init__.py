@@ -1,4 +1,5 @@
-"""Acquisition: stereo calibration from boards, the landmark picker and the automatic key points.
+"""Acquisition: stereo calibration from boards (a whole folder: ``calibrate_folder``), the landmark
+picker and the automatic key points.
 
 Public names are imported lazily from their modules (``import workbench.acquire`` stays cheap).
 """
@@ -32,6 +33,11 @@ _EXPORTS = {
     "suggest_board_size": "calibration",
     "underfit_warning": "calibration",
     "with_intrinsics": "calibration",
+    # board_folder: a folder of board images -> calibration
+    "FolderCalibration": "board_folder",
+    "calibrate_folder": "board_folder",
+    "check_image_sizes": "board_folder",
+    "find_pairs": "board_folder",
     # landmarks_auto (its landmarks_json: acquire.landmarks_auto.landmarks_json)
     "AutoLandmarks": "landmarks_auto",
     "AutoLandmarksConfig": "landmarks_auto",

@@ -266,3 +266,37 @@ def _rodrigues(R):
     import cv2
 
     return cv2.Rodrigues(np.asarray(R, np.float64))[0].reshape(3)
+
+
+def write_calibration_report(folder, fc, board: cal.BoardSpec, config: cal.CalibrationConfig) -> None:
+    """The figures and report.html of a :class:`workbench.acquire.board_folder.FolderCalibration`
+    into ``folder``, with ``fc.timings_s`` and the time the report took."""
+    import time
+    from pathlib import Path
+
+    from workbench import io
+
+    t0 = time.perf_counter()
+    folder = Path(folder)
+    figs = {"fields": [], "corners": []}
+    for (name, cam), side in zip(fc.cameras.items(), fc.sides):
+        png = f"distortion_{side}.png"
+        io.write_image_rgb(folder / png, distortion_field_png(cam, fc.detections[side], name))
+        figs["fields"].append(png)
+    if fc.stereo:
+        names = list(fc.result.view_names)
+        series = {"left (stereo)": fc.result.per_view_rms_px[:, 0], "right (stereo)": fc.result.per_view_rms_px[:, 1]}
+    else:
+        names = [d.name for d in fc.detections["left"]]
+        series = {"camera": fc.result.per_view_rms_px}
+    io.write_image_rgb(folder / "per_view_errors.png", per_view_errors_png(names, series))
+    figs["errors"] = "per_view_errors.png"
+    for (name, cam), side in zip(fc.cameras.items(), fc.sides):
+        # one half-size sheet per camera: PNG-encoding every full-size image took 0.5 s each
+        drawn = [detection_png(fc.grays[d.name], d, cam, board) for d in fc.detections[side]]
+        png = f"corners_{side}.png"
+        io.write_image_rgb(folder / png, contact_sheet(drawn))
+        figs["corners"].append(png)
+    page = calibration_report(fc.result, board, figs, config, fc.skipped, fc.notes)
+    page.add_timings({**fc.timings_s, "report": time.perf_counter() - t0})
+    page.write(folder)
