@@ -8,6 +8,10 @@ subject's face is assumed to have adult-norm size, measured by two cues (the spr
 key points and the width of the fitted surface); ``params.json`` ``scale_source`` names which.
 The paper's skin-box scale is still computed and reported (``box_scale_factor``), not used:
 a neck, hair or a skin-coloured board beside the face change the box.
+
+Also the folder runs of the commands (capture folder in, output folder out, published with
+:func:`workbench.io.staged_output`): :func:`reconstruct_folder` (with :class:`ReconstructionFiles`,
+the one writer of a reconstruct folder) and :func:`stereo_folder`.
 """
 from __future__ import annotations
 
@@ -272,3 +276,189 @@ def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig
                    "geometry": rec.sparse.geometry.to_json()},
         "config": dataclasses.asdict(config),
     }
+
+
+# ----------------------------------------------------------------------------- the output folder
+
+RESULT_FILES = ("face.ply", "sparse.ply", "fill.ply", "params.json", "timings.json", "face.obj", "face.mtl",
+                "face_texture.png", "report.html", "landmarks.json", "landmarks.png")
+
+
+@dataclass(frozen=True, eq=False)
+class ReconstructionFiles:
+    """The files of a reconstruct folder, as arrays; :meth:`write` is the one writer of them
+    (``workbench reconstruct`` and the benchmark's subject folders).
+
+    vertices_cam_mm : (n, 3) float64, fitted mesh, left-camera frame (OpenCV), mm -> face.ply
+    faces           : (m, 3) int64, template connectivity
+    points_cam_mm   : (k, 3) float64, sparse points, same frame and unit -> sparse.ply
+    colors_rgb      : (k, 3) uint8, left-image colour of each sparse point
+    params          : dict, the ``params.json`` document (:func:`params_json`)
+    timings_s       : dict, seconds per stage (-> timings.json, ``"units": "s"``)
+    textured        : workbench.texture.texturing.TexturedMesh or None -> face.obj / .mtl / _texture.png
+    fill_cam_mm     : (j, 3) fill points the fit used, same frame, or None (no fill.ply)
+    fill_colors_rgb : (j, 3) uint8 or None
+    """
+
+    vertices_cam_mm: np.ndarray
+    faces: np.ndarray
+    points_cam_mm: np.ndarray
+    colors_rgb: np.ndarray
+    params: dict
+    timings_s: dict
+    textured: object = None
+    fill_cam_mm: np.ndarray | None = None
+    fill_colors_rgb: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, rec: Reconstruction, params: dict, timings_s: dict, textured=None, fill: bool = True):
+        """The files of ``rec``; ``fill`` False leaves fill.ply out."""
+        return cls(rec.vertices_cam_mm, rec.template.faces, rec.points_cam_mm, rec.sparse.colors_rgb, params,
+                   timings_s, textured, rec.fill_cam_mm if fill else None,
+                   None if rec.fill is None or not fill else rec.fill.colors_rgb)
+
+    def write(self, folder, t_start: float | None = None) -> None:
+        """Write the files into ``folder`` (timings.json last). ``timings_s`` gains
+        ``texture_files`` (writing the textured OBJ) and, with ``t_start`` (a perf_counter
+        value), ``reconstruct_with_outputs``: from ``t_start`` to the mesh files written."""
+        from workbench import io
+
+        folder = Path(folder)
+        io.write_ply_mesh(folder / "face.ply", self.vertices_cam_mm, self.faces,
+                          comment="fitted face; left camera frame (OpenCV), mm; template vertex order")
+        io.write_ply_points(folder / "sparse.ply", self.points_cam_mm, self.colors_rgb)
+        if self.fill_cam_mm is not None:
+            io.write_ply_points(folder / "fill.ply", self.fill_cam_mm, self.fill_colors_rgb)
+        if self.textured is not None:
+            from workbench.texture.texturing import write_textured_obj
+
+            t0, t = time.perf_counter(), self.textured
+            write_textured_obj(folder, t.vertices, t.faces, t.uvs, t.texture_rgb)
+            self.timings_s["texture_files"] = time.perf_counter() - t0
+        if t_start is not None:
+            self.timings_s["reconstruct_with_outputs"] = time.perf_counter() - t_start
+        io.write_json(folder / "params.json", self.params)
+        io.write_json(folder / "timings.json", {"units": "s", **self.timings_s})
+
+
+def reconstruct_folder(capture_dir, out_dir, matcher: str = "relaxation", fit: str = "fine", template: str = "full",
+                       texture: bool = True, report: bool = True, landmarks: str | None = None) -> dict:
+    """Reconstruct the capture in ``capture_dir`` into the folder ``out_dir`` (``workbench
+    reconstruct``); returns params.json's content. Raises StageError / CaptureError.
+
+    ``landmarks``: "file" (landmarks.json), "auto" (detected) or None (file when the capture
+    has one, else auto). The files (:data:`RESULT_FILES`) appear only when every stage succeeded,
+    replacing an earlier run's (:func:`workbench.io.staged_output`).
+    """
+    from workbench import io
+
+    out_dir = Path(out_dir)
+    config = build_config(matcher, fit, template)
+    t_lm = time.perf_counter()
+    capture, auto = read_capture_landmarks(capture_dir, landmarks)
+    t_lm = time.perf_counter() - t_lm
+    if auto is not None:
+        log.info("landmarks: found by %s (%d of 5 matched between the views) in %.2f s", auto.detector,
+                 int(auto.refined.sum()), t_lm)
+    t0 = time.perf_counter()
+    rec = reconstruct(capture, config)
+    params = params_json(rec, capture, config, out_dir)
+    params["landmarks_source"] = "capture landmarks.json" if auto is None else f"automatic: {auto.detector}"
+    timings = dict(rec.timings_s)
+    textured = None
+    if texture:
+        from workbench.texture import texturing
+
+        t1 = time.perf_counter()
+        textured = texturing.texture_reconstruction(rec, capture)
+        # "texture" is the bake (in memory), as issue 12 measures it; writing the files apart
+        timings["texture"] = time.perf_counter() - t1
+    if auto is not None:
+        timings["landmarks_auto"] = t_lm
+    with io.staged_output(out_dir, (*RESULT_FILES, "error.json")) as tmp:
+        ReconstructionFiles.of(rec, params, timings, textured).write(tmp, t_start=t0)
+        if auto is not None:
+            from workbench.acquire.landmarks_auto import landmarks_json, overlay_image
+
+            io.write_json(tmp / "landmarks.json", landmarks_json(auto))
+            io.write_image_rgb(tmp / "landmarks.png", overlay_image(capture.left_rgb, capture.right_rgb, auto))
+        if report:
+            from workbench.report.pages import reconstruct_report
+
+            reconstruct_report(tmp, rec, capture, params, timings)
+    return params
+
+
+# ----------------------------------------------------------------------------- the stereo folder
+
+def matches_json(result: SparseResult) -> dict:
+    """matches.json of a stereo result: pixel pairs, scores, epipolar and reprojection errors."""
+    return {
+        "units": "px; integer (u, v) is a pixel centre",
+        "check": result.check,
+        "F": None if result.F is None else result.F.tolist(),
+        "F_convention": "x_right^T F x_left = 0 (pixels)",
+        "epipolar_error": "|v_left - v_right| (rectified)" if result.F is None else "Sampson distance (px)",
+        "matches": [
+            {"uv_left": [round(float(a), 3) for a in l], "uv_right": [round(float(a), 3) for a in r],
+             "ncc": round(float(c), 4), "score": float(s), "epipolar_error_px": round(float(e), 4),
+             "reprojection_error_px": round(float(p), 4)}
+            for l, r, c, s, e, p in zip(result.uv_left_px, result.uv_right_px, result.match_ncc,
+                                        result.match_score, result.epipolar_error_px, result.reprojection_error_px)
+        ],
+    }
+
+
+def stereo_json(capture: Capture, result: SparseResult, config: StereoConfig, out_dir: Path) -> dict:
+    """stereo.json of a stereo result; the capture named relative to ``out_dir``."""
+    import dataclasses
+
+    from workbench.io import display_path
+
+    return {
+        "capture": display_path(capture.path, out_dir),  # no absolute path of this machine
+        "rig": capture.calib.rig,
+        "units": ("mm, left-camera frame" if result.metric else
+                  "unit baseline (|T| = 1), left-camera frame: the scale of a general pair is unknown; "
+                  "the alignment stage fixes it"),
+        "n_points": int(len(result.points_cam)),
+        "stats": result.stats,
+        "skin": {"left": result.skin_left.to_json(), "right": result.skin_right.to_json()},
+        "geometry": result.geometry.to_json(),
+        "depth_comparison": result.depth_comparison,
+        "timings_s": result.timings_s,
+        "config": dataclasses.asdict(config),
+    }
+
+
+STEREO_RESULT_FILES = (  # the files stereo_folder writes besides the figures
+    "sparse.ply", "matches.json", "stereo.json", "report.html")
+
+
+def stereo_folder(capture_dir, out_dir, matcher: str = "relaxation") -> Path:
+    """The stereo front end of ``capture_dir`` into the folder ``out_dir`` (``workbench stereo``:
+    sparse.ply, matches.json, stereo.json, the figures and report.html, replacing everything of an
+    earlier run there, only once everything succeeded); returns ``out_dir`` resolved."""
+    import dataclasses
+
+    from workbench import io
+    from workbench.stereo import matching
+    from workbench.stereo import two_view as stereo
+
+    capture = io.read_capture(capture_dir)
+    config = stereo.StereoConfig(matching=dataclasses.replace(matching.MatchingConfig(), method=matcher))
+    result = stereo.reconstruct_sparse(capture, config)
+    log.info("%s: %d points (%s)", capture_dir, len(result.points_cam), result.stats)
+
+    out_dir = Path(out_dir).resolve()
+    with io.staged_output(out_dir, stale=("*",)) as tmp:
+        io.write_ply_points(tmp / "sparse.ply", result.points_cam, result.colors_rgb)
+        io.write_json(tmp / "matches.json", matches_json(result))
+        io.write_json(tmp / "stereo.json", stereo_json(capture, result, config, out_dir))
+        from workbench.report.pages import stereo_page
+
+        page = stereo_page(tmp, capture, result, dataclasses.asdict(config))
+        page.add_timings(result.timings_s)
+        page.add_config(dataclasses.asdict(config))
+        page.write(tmp)
+    return out_dir

@@ -12,6 +12,8 @@ import pytest
 
 from bad_captures import CASES, SAMPLE, _small_in_large_frame, make_case, rejection
 
+from workbench.pipeline import RESULT_FILES, STEREO_RESULT_FILES
+
 IDS = [c[0] for c in CASES]
 BY_NAME = {c[0]: c for c in CASES}
 
@@ -44,7 +46,7 @@ def test_reconstruct_rejects_cleanly(corpus, name, tmp_path, capsys):
     out.mkdir()
     (out / "face.ply").write_text("stale result of an earlier run")
     rc = reconstruct.main([str(corpus[name]), "--out", str(out), "--no-texture", "--no-report", "--landmarks", "file"])
-    assert _problems(name, rc, capsys.readouterr().err, out, reconstruct.RESULT_FILES) == []
+    assert _problems(name, rc, capsys.readouterr().err, out, RESULT_FILES) == []
 
 
 @pytest.mark.parametrize("name", IDS)
@@ -53,7 +55,7 @@ def test_stereo_rejects_cleanly(corpus, name, tmp_path, capsys):
 
     out = tmp_path / "out"
     rc = stereo.main([str(corpus[name]), "--out", str(out)])
-    assert _problems(name, rc, capsys.readouterr().err, out, stereo.STEREO_RESULT_FILES) == []
+    assert _problems(name, rc, capsys.readouterr().err, out, STEREO_RESULT_FILES) == []
 
 
 @pytest.mark.parametrize("name", ["K_string_number", "calib_100000_deep", "left_1x1", "identical_views"])
@@ -63,7 +65,7 @@ def test_console_command_rejects_cleanly(corpus, name, tmp_path):
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, "-m", "workbench.cli", "reconstruct", str(corpus[name]), "--out", str(out),
                         "--no-texture", "--no-report"], capture_output=True, text=True, timeout=120)
-    assert _problems(name, r.returncode, r.stderr, out, reconstruct.RESULT_FILES) == []
+    assert _problems(name, r.returncode, r.stderr, out, RESULT_FILES) == []
 
 
 def test_argparse_errors_exit_2(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Tests of workbench/eval/benchmark.py and pipelines/benchmark.py (issue 7).
+"""Tests of workbench/eval/benchmark.py, workbench/eval/benchmark_run.py and pipelines/benchmark.py (issue 7).
 
 The end-to-end tests build a tiny dataset in a temporary folder: one real subject copied from
 the shared dev data (skipped when absent), a subject without ``gt/`` and one whose
@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from workbench.eval import benchmark as bm
+from workbench.eval.benchmark_run import run_benchmark
 
 REPO = Path(__file__).resolve().parents[2]
 GOOD = "subject_04"  # parallel rig: as-is errors are metric
@@ -45,9 +46,9 @@ def tiny_dataset(tmp_path_factory, dev_data) -> Path:
 
 
 @pytest.fixture(scope="module")
-def local_run(tiny_dataset, tmp_path_factory, pipeline):
+def local_run(tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench_local1")
-    summary = pipeline.run(tiny_dataset, out, CONFIG, workers=1, progress=True)
+    summary = run_benchmark(tiny_dataset, out, CONFIG, workers=1)
     return out, summary
 
 
@@ -110,9 +111,9 @@ def test_summary_keys_and_plausible_numbers(local_run):
         assert abs(sm["delta_rigid_median_mm"]["median"]) < 1.0
 
 
-def test_two_workers_give_identical_results(local_run, tiny_dataset, tmp_path, pipeline):
+def test_two_workers_give_identical_results(local_run, tiny_dataset, tmp_path):
     out1, s1 = local_run
-    s2 = pipeline.run(tiny_dataset, tmp_path, CONFIG, workers=2, report=False, progress=False)
+    s2 = run_benchmark(tiny_dataset, tmp_path, CONFIG, workers=2, report=False)
     assert s2["execution"]["workers"] == 2
     assert _canonical(s2) == _canonical(s1)
     m1 = json.loads((out1 / "subjects" / GOOD / "metrics.json").read_text())
@@ -120,14 +121,13 @@ def test_two_workers_give_identical_results(local_run, tiny_dataset, tmp_path, p
     assert _canonical(m1) == _canonical(m2)
 
 
-def test_dask_local_cluster_gives_identical_results(local_run, tiny_dataset, tmp_path, pipeline):
+def test_dask_local_cluster_gives_identical_results(local_run, tiny_dataset, tmp_path):
     distributed = pytest.importorskip("dask.distributed", reason="dask not installed: pip install 'workbench[dask]'")
     _, s1 = local_run
     env = {v: "1" for v in bm.THREAD_ENV_VARS}
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   env=env) as cluster:
-        s3 = pipeline.run(tiny_dataset, tmp_path, CONFIG, scheduler=cluster.scheduler_address, report=False,
-                          progress=False)
+        s3 = run_benchmark(tiny_dataset, tmp_path, CONFIG, scheduler=cluster.scheduler_address, report=False)
     assert s3["execution"]["scheduler"] == cluster.scheduler_address
     assert _canonical(s3) == _canonical(s1)
 
@@ -139,7 +139,7 @@ def test_empty_dataset_is_a_clear_error(tmp_path, pipeline, capsys):
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "notes.txt").write_text("x")
     with pytest.raises(ValueError, match="no subject folders"):
-        pipeline.run(tmp_path / "data", tmp_path / "out", CONFIG)
+        run_benchmark(tmp_path / "data", tmp_path / "out", CONFIG)
     assert pipeline.main([str(tmp_path / "data"), "--out", str(tmp_path / "out")]) == 2
     assert "no subject folders" in capsys.readouterr().err
     assert not (tmp_path / "out" / "summary.json").exists()
@@ -153,7 +153,7 @@ def test_subject_without_capture_fails_with_reason(tmp_path):
     assert r.record["status"] == "failed" and "missing capture/" in r.record["error"] and r.outputs is None
 
 
-def test_interrupted_run_keeps_finished_subjects(tmp_path, pipeline, monkeypatch, dev_data):
+def test_interrupted_run_keeps_finished_subjects(tmp_path, monkeypatch, dev_data):
     data = tmp_path / "data"
     (data / "a_no_gt").mkdir(parents=True)
     shutil.copytree(dev_data / GOOD / "capture", data / "a_no_gt" / "capture")
@@ -163,9 +163,11 @@ def test_interrupted_run_keeps_finished_subjects(tmp_path, pipeline, monkeypatch
         yield bm.run_subject(subjects[0], config)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(pipeline, "iter_results", interrupted)
+    import workbench.eval.benchmark_run as runner
+
+    monkeypatch.setattr(runner, "iter_results", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        pipeline.run(data, tmp_path / "out", CONFIG, progress=False)
+        run_benchmark(data, tmp_path / "out", CONFIG)
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["status"] == "interrupted" and s["completed"] == 1 and s["subjects"] == 2
     assert (tmp_path / "out" / "subjects" / "a_no_gt" / "metrics.json").is_file()

@@ -262,8 +262,8 @@ def test_reconstruct_report_pngs_are_byte_identical_run_after_run(repo_root, tmp
     import hashlib
     import os
 
-    script = ("import sys; from pathlib import Path; from workbench.cli import reconstruct; "
-              "reconstruct.run(Path(sys.argv[1]), Path(sys.argv[2]))")
+    script = ("import sys; from pathlib import Path; from workbench.pipeline import reconstruct_folder; "
+              "reconstruct_folder(Path(sys.argv[1]), Path(sys.argv[2]))")
     capture = repo_root / "samples" / "sample_capture" / "capture"
     digests = []
     for k in range(2):

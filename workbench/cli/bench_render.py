@@ -76,23 +76,21 @@ class _PngTimer:
 
 
 def bench_capture(capture_dir: Path, out: Path, bake_repeats: int = 5) -> dict:
-    from workbench.cli import reconstruct as reconstruct_pipeline
-
     from workbench import io
     from workbench.texture import texturing
-    from workbench.pipeline import build_config, reconstruct
+    from workbench.pipeline import build_config, reconstruct, reconstruct_folder
 
     capture = io.read_capture(capture_dir)
     sift = sift_reference_s(capture)
     bare, full = out / "bare", out / "report"
     t0 = time.perf_counter()
-    reconstruct_pipeline.run(capture_dir, bare, report=False)
+    reconstruct_folder(capture_dir, bare, report=False)
     t_bare = time.perf_counter() - t0
     with _PngTimer() as png_bare:
-        reconstruct_pipeline.run(capture_dir, out / "bare_again", report=False)
+        reconstruct_folder(capture_dir, out / "bare_again", report=False)
     with _PngTimer() as png_full:
         t0 = time.perf_counter()
-        reconstruct_pipeline.run(capture_dir, full, report=True)
+        reconstruct_folder(capture_dir, full, report=True)
         t_full = time.perf_counter() - t0
     timings = json.loads((bare / "timings.json").read_text())
     # the bake alone, and the PNG encoding of its texture, on the same reconstruction
@@ -173,9 +171,9 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         # one untimed run first: imports, template loading and caches would count against capture 1
-        from workbench.cli import reconstruct as reconstruct_pipeline
+        from workbench.pipeline import reconstruct_folder
 
-        reconstruct_pipeline.run(captures[0], out / "warm_up")
+        reconstruct_folder(captures[0], out / "warm_up")
         rows = []
         for c in captures:
             row = bench_capture(c, out / (c.parent.name if c.name == "capture" else c.name))

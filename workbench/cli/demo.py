@@ -67,23 +67,22 @@ def _relative(path: Path, start: Path) -> str:
 
 def run(capture_dir: Path, out: Path) -> Path:
     from workbench.cli import animate
-    from workbench.cli import reconstruct as reconstruct_pipeline
     from workbench.cli import smooth_compare
-    from workbench.cli import stereo as stereo_pipeline
 
     from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
+    from workbench.pipeline import reconstruct_folder, stereo_folder
 
     out.mkdir(parents=True, exist_ok=True)
     timings, sections, total = {}, [], 4
     t = _step(1, total, "stereo front end (skin, corners, matching, depth)")
-    stereo_pipeline.run(capture_dir, out / "stereo", matcher="relaxation")
+    stereo_folder(capture_dir, out / "stereo", matcher="relaxation")
     timings["stereo"] = time.perf_counter() - t
     st = json.loads((out / "stereo" / "stereo.json").read_text())
     sections.append({"title": "Stereo front end (figs 2, 3)", "href": "stereo/report.html", "thumb": "stereo/fig3_matches.png",
                      "facts": {"verified 3-D points": st["n_points"], "rig": st["rig"]}})
 
     t = _step(2, total, "reconstruct: alignment, correspondence, parameter fit, texture")
-    params = reconstruct_pipeline.run(capture_dir, out / "reconstruct")
+    params = reconstruct_folder(capture_dir, out / "reconstruct")
     timings["reconstruct"] = time.perf_counter() - t
     facts = {"fit mode": params["fit_mode"], "template vertices matched": params["correspondence"]["matched"],
              "scale": params["scale_source"]}

@@ -44,12 +44,13 @@ def default_inputs() -> list[Path]:
 
 
 def _reconstruct_and_animate(person, work: Path, transfer: str) -> tuple[Path, Path, dict]:
-    from workbench.cli import animate, reconstruct
+    from workbench.cli import animate
+    from workbench.pipeline import reconstruct_folder
 
     rdir = person.reconstruct_dir
     if rdir is None:
         rdir = work / "reconstruct"
-        reconstruct.run(person.capture_dir, rdir, report=False)
+        reconstruct_folder(person.capture_dir, rdir, report=False)
     adir = work / "animate"
     res = animate.run(rdir, adir, method=transfer, validate=True)
     return rdir, adir, res

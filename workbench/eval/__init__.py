@@ -10,7 +10,6 @@ _EXPORTS = {
     # benchmark
     "BenchmarkConfig": "benchmark",
     "SMOOTHING_VARIANTS": "benchmark",
-    "SubjectOutputs": "benchmark",
     "SubjectResult": "benchmark",
     "VARIANTS": "benchmark",
     "bar_chart_png": "benchmark",
@@ -20,6 +19,10 @@ _EXPORTS = {
     "strip_timings": "benchmark",
     "summarize": "benchmark",
     "worker_setup": "benchmark",
+    # benchmark_run
+    "run_benchmark": "benchmark_run",
+    "write_benchmark_report": "benchmark_run",
+    "write_subject": "benchmark_run",
     # evaluation
     "GroundTruth": "evaluation",
     "mask_iou": "evaluation",

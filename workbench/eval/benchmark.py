@@ -20,7 +20,7 @@ function of picklable arguments, so :func:`iter_results` can run it in local wor
 (``concurrent.futures``, spawn) or on a Dask distributed cluster (extra ``workbench[dask]``).
 :func:`summarize` turns the records into ``summary.json`` (medians over subjects).
 
-Library code: nothing here prints or writes files; ``pipelines/benchmark.py`` writes the
+Library code: nothing here prints or writes files; :mod:`workbench.eval.benchmark_run` writes the
 per-subject outputs, the summary and the report as results arrive.
 
 Units: millimetres, left-camera frame, pixels with integer = pixel centre (as the dataset).
@@ -46,7 +46,7 @@ from workbench.pipeline import build_config
 from workbench.types import StageError
 
 __all__ = [
-    "BenchmarkConfig", "SubjectOutputs", "SubjectResult", "VARIANTS", "SMOOTHING_VARIANTS",
+    "BenchmarkConfig", "SubjectResult", "VARIANTS", "SMOOTHING_VARIANTS",
     "list_subjects", "run_subject", "iter_results", "summarize", "strip_timings", "worker_setup",
     "bar_chart_png",
 ]
@@ -107,40 +107,19 @@ VARIANTS = ("method", "template_only", "sift")
 
 
 @dataclass(frozen=True, eq=False)
-class SubjectOutputs:
-    """The reconstruct outputs of the method on one subject, for the pipeline to write.
-
-    vertices_cam_mm : (n, 3) float64, fitted mesh, left-camera frame, mm
-    faces           : (m, 3) int64, template connectivity
-    points_cam_mm   : (k, 3) float64, sparse points, same frame and unit
-    colors_rgb      : (k, 3) uint8, left-image colour of each sparse point
-    params          : dict, the ``params.json`` document (workbench.pipeline.params_json)
-    timings_s       : dict, seconds per stage of the reconstruction (and ``texture``)
-    textured        : workbench.texture.texturing.TexturedMesh, or None (texture off or failed)
-    """
-
-    vertices_cam_mm: np.ndarray
-    faces: np.ndarray
-    points_cam_mm: np.ndarray
-    colors_rgb: np.ndarray
-    params: dict
-    timings_s: dict
-    textured: object = None
-
-
-@dataclass(frozen=True, eq=False)
 class SubjectResult:
     """What :func:`run_subject` returns for one subject.
 
     name      : subject folder name
     record    : dict, the ``metrics.json`` document; ``record["status"]`` is "ok" or "failed"
-    outputs   : SubjectOutputs of the method, or None when the reconstruction failed
+    outputs   : workbench.pipeline.ReconstructionFiles of the method (no fill.ply), or None when
+                the reconstruction failed
     distances : variant -> (k,) float64 per-vertex rigid scan-to-mesh distances, mm (histograms)
     """
 
     name: str
     record: dict
-    outputs: SubjectOutputs | None
+    outputs: object
     distances: dict
 
 
@@ -224,7 +203,7 @@ def run_subject(subject_dir, config: BenchmarkConfig = BenchmarkConfig()) -> Sub
         err = errors["method"]
         return SubjectResult(name, _failed(name, err["stage"], err["error"], {"rig": timings.get("_rig")}), None, {})
     capture, rec_m = recs["method"]
-    from workbench.pipeline import params_json
+    from workbench.pipeline import ReconstructionFiles, params_json
 
     params = params_json(rec_m, capture, build_config(config.matcher, config.fit, config.template))
     rec_timings = dict(rec_m.timings_s)
@@ -236,8 +215,7 @@ def run_subject(subject_dir, config: BenchmarkConfig = BenchmarkConfig()) -> Sub
         except Exception as exc:  # a texture problem does not void the geometry's evaluation
             texture_error = _error_text(exc)
         rec_timings["texture"] = timings["texture"] = time.perf_counter() - t0
-    outputs = SubjectOutputs(rec_m.vertices_cam_mm, rec_m.template.faces, rec_m.points_cam_mm,
-                             rec_m.sparse.colors_rgb, params, rec_timings, textured)
+    outputs = ReconstructionFiles.of(rec_m, params, rec_timings, textured, fill=False)
     try:
         # ---- 2. evaluation: gt/ only, through workbench.eval.evaluation and workbench.eval.scan_eval
         t0 = time.perf_counter()
