@@ -689,17 +689,72 @@ def write_ply_points(path: Path, points: np.ndarray, colors_rgb: np.ndarray | No
 def read_ply_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Read a PLY triangle mesh in file vertex order -> (vertices (n, 3), faces (m, 3)).
 
-    Raises ValueError naming the file when it is missing or is not a triangle mesh.
+    Raises ValueError naming the file when it is missing or is not a triangle mesh (an ASCII
+    PLY with a face of other than 3 corners too: Open3D would triangulate it silently).
     """
     import open3d as o3d
 
     path = _check_mesh_file(path)
+    _check_ply_triangles(path)
     mesh = o3d.io.read_triangle_mesh(str(path))
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.triangles, np.int64)
     if len(v) == 0 or len(f) == 0:
         raise CaptureError(f"{path}: not a triangle mesh (read {len(v)} vertices, {len(f)} triangles)", file=path)
     return _checked_mesh(path, v.copy(), f.copy())
+
+
+def _check_ply_triangles(path: Path) -> None:
+    """CaptureError naming the file for a file that is not a PLY, or an ASCII PLY with a face
+    of other than 3 corners."""
+    data = path.read_bytes()
+    head_end = data.find(b"end_header")
+    if head_end < 0:
+        raise CaptureError(f"{path}: not a PLY file (no end_header)", file=path)
+    header = data[:head_end].decode("ascii", "replace").splitlines()
+    if not header or header[0].strip() != "ply":
+        raise CaptureError(f"{path}: not a PLY file (first line {header[0]!r})", file=path)
+    if not any("format ascii" in h for h in header):
+        return
+    counts, order = {}, []
+    try:
+        for h in header:
+            p = h.split()
+            if p[:1] == ["element"]:
+                counts[p[1]] = int(p[2])
+                order.append(p[1])
+    except (IndexError, ValueError) as exc:
+        raise CaptureError(f"{path}: not readable as a triangle mesh (PLY header: {exc})", file=path) from exc
+    body = data[head_end:].split(b"\n", 1)[1].decode("ascii", "replace").splitlines()
+    skip = 0
+    for el in order:
+        if el == "face":
+            for k, line in enumerate(body[skip:skip + counts[el]]):
+                n = line.split()[:1]
+                if n and n[0] != "3":
+                    raise CaptureError(f"{path}: face {k} has {n[0]} corners; only triangle meshes are supported",
+                                       file=path)
+            return
+        skip += counts[el]
+
+
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """A PLY or OBJ triangle mesh -> (vertices (n, 3), faces (m, 3), per-vertex UVs (n, 2) or None).
+
+    UVs (OBJ ``vt`` only) are in the project's convention: v measured down from the top row of
+    the texture. CaptureError naming the file for any other format or a defect.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        v, f, uv_up = read_obj_mesh(path)
+        uvs = None if uv_up is None else np.column_stack([uv_up[:, 0], 1.0 - uv_up[:, 1]])   # OBJ v-up -> ours
+        return v, f, uvs
+    if suffix == ".ply":
+        v, f = read_ply_mesh(path)
+        return v, f, None
+    check_input_file(path, "a mesh file")
+    raise CaptureError(f"{path}: unsupported mesh format {suffix!r} (expected .ply or .obj)", file=path)
 
 
 MAX_MESH_BYTES = 512 << 20

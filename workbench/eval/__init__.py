@@ -34,6 +34,7 @@ _EXPORTS = {
     # scan_eval
     "align_scan_to_mesh": "scan_eval",
     "read_gt_five_points": "scan_eval",
+    "read_gt_scan": "scan_eval",
     "scan_to_mesh": "scan_eval",
 }
 __all__ = sorted(_EXPORTS)

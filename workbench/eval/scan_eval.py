@@ -142,3 +142,27 @@ def read_gt_five_points(subject_dir) -> dict:
         return {k: np.asarray(v["xyz_left"], float) for k, v in d["five_points"].items()}
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{path}: 'five_points' with 'xyz_left' entries expected ({exc})") from exc
+
+
+def read_gt_scan(gt_mesh_path, radius_mm: float = NOW_RADIUS_MM) -> tuple[np.ndarray, np.ndarray, str]:
+    """(scan vertices within ``radius_mm`` of the nose tip (k, 3), nose tip (3,), where the tip came
+    from) of a ground-truth mesh PLY, mm. The tip is ``five_points.nose_tip.xyz_left`` of the
+    landmarks.json beside the mesh, else the vertex nearest the camera (min z)."""
+    import json
+    from pathlib import Path
+
+    from workbench import io
+
+    gt_mesh_path = Path(gt_mesh_path)
+    gv, _ = io.read_ply_mesh(gt_mesh_path)
+    lm = gt_mesh_path.parent / "landmarks.json"
+    source = "vertex nearest the camera (min z)"
+    nose = gv[np.argmin(gv[:, 2])]
+    if lm.is_file():
+        try:
+            nose = np.array(json.loads(lm.read_text())["five_points"]["nose_tip"]["xyz_left"], float)
+            source = f"{lm.name} five_points.nose_tip (beside the GT mesh)"
+        except (KeyError, TypeError, ValueError):
+            pass
+    sel = np.linalg.norm(gv - nose, axis=1) <= radius_mm
+    return gv[sel], nose, source

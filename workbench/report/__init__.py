@@ -14,6 +14,7 @@ _EXPORTS = {
     "distortion_field_png": "calibration",
     "model_comparison_rows": "calibration",
     "per_view_errors_png": "calibration",
+    "write_calibration_report": "calibration",
     # html
     "Report": "html",
     "colorbar_png": "html",
@@ -22,6 +23,10 @@ _EXPORTS = {
     "format_value": "html",
     "histogram_png": "html",
     "mesh_viewer_html": "html",
+    # smoothing
+    "smoothing_report": "smoothing",
+    "template_axes": "smoothing",
+    "write_smoothing_figures": "smoothing",
     # pages
     "capture_label": "pages",
     "match_figure": "pages",

@@ -1,5 +1,5 @@
-"""Surface: subdivision and fairing (smoothing), mesh quality, and exact point-to-surface
-distances (closest).
+"""Surface: subdivision and fairing (smoothing), mesh quality, exact point-to-surface
+distances (closest), and smoothing methods compared on one mesh (comparison).
 
 Public names are imported lazily from their modules (``import workbench.surface`` stays cheap).
 """
@@ -14,6 +14,11 @@ _EXPORTS = {
     "RayHits": "closest",
     "default_threads": "closest",
     "point_to_surface_mm": "closest",
+    # comparison
+    "SmoothingComparison": "comparison",
+    "compare_smoothing": "comparison",
+    "guess_frame": "comparison",
+    "template_uvs": "comparison",
     # quality
     "SurfaceDistance": "quality",
     "aspect_ratios": "quality",
