@@ -50,7 +50,7 @@ def test_one_euro_holds_a_constant_and_follows_a_step():
 
 
 def test_no_face_stretches():
-    from workbench.cli.track import no_face_stretches
+    from workbench.affect.video_tracking import no_face_stretches
 
     found = [True] * 5 + [False] * 20 + [True] * 3 + [False] * 4 + [True]
     assert no_face_stretches(found, 15.0) == [(5, 24)]
@@ -251,7 +251,7 @@ def test_dev_videos(dev_data, tmp_path):
     data = dev_data.parent / "expression_dev"
     if not data.is_dir():
         pytest.skip(f"{data} is absent (the expression dev set)")
-    from workbench.cli import measure_track as mt
+    from workbench.eval import tracking as mt
 
     s = mt.subjects(data)[0]
     rdir = mt.reconstruction(s, tmp_path)
@@ -267,7 +267,7 @@ def test_dev_video_of_someone_else_warns(dev_data, tmp_path):
     data = dev_data.parent / "expression_dev"
     if not data.is_dir():
         pytest.skip(f"{data} is absent (the expression dev set)")
-    from workbench.cli import measure_track as mt
+    from workbench.eval import tracking as mt
     from workbench.cli import track as cli_track
 
     s1, s2 = mt.subjects(data)[:2]

@@ -1,5 +1,6 @@
 """Affect synthesis (paper §3): the FACS action-unit library and emotion prototypes, their
-transfer to a fitted face, and glTF export with morph targets.
+transfer to a fitted face, glTF export with morph targets, and the sender's tracker run over a
+video (video_tracking).
 
 Public names are imported lazily from their modules (``import workbench.affect`` stays cheap).
 """
@@ -19,6 +20,7 @@ _EXPORTS = {
     "parse_glb": "gltf",
     "read_avatar": "gltf",
     "read_glb": "gltf",
+    "validate_glb": "gltf",
     "write_glb": "gltf",
     # library
     "ActionUnit": "library",
@@ -37,6 +39,13 @@ _EXPORTS = {
     "region_dimensions": "library",
     "rim_vertices": "library",
     "transfer": "library",
+    # video_tracking (a whole video through the tracker)
+    "check_result": "video_tracking",
+    "frame_records": "video_tracking",
+    "no_face_stretches": "video_tracking",
+    "prepare_tracking": "video_tracking",
+    "track_document": "video_tracking",
+    "track_video": "video_tracking",
 }
 __all__ = sorted(_EXPORTS)
 

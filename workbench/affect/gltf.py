@@ -434,3 +434,22 @@ def _encode_png(texture_rgb: np.ndarray) -> bytes:
     if not ok:
         raise ValueError(f"texture_rgb could not be encoded as PNG; got shape {texture_rgb.shape}")
     return buf.tobytes()
+
+
+def validate_glb(glb, script) -> dict:
+    """Run the Khronos glTF validator ``script`` (``tools/validate_gltf.sh`` of a checkout) on
+    ``glb``: {ran, exit_code, summary, errors_zero}, or {ran: False, reason} without node."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    glb = Path(glb)
+    if not shutil.which("node"):
+        return {"ran": False, "reason": "node not found"}
+    try:
+        # run beside the file so that the summary names it, not this machine's path to it
+        p = subprocess.run([str(script), glb.name], capture_output=True, text=True, timeout=300, cwd=glb.parent)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return {"ran": False, "reason": str(exc)}
+    first = (p.stdout.strip().splitlines() or [""])[0]
+    return {"ran": True, "exit_code": p.returncode, "summary": first, "errors_zero": p.returncode == 0}

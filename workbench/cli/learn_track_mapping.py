@@ -26,7 +26,7 @@ import numpy as np
 
 def main(argv=None) -> int:
     from workbench.affect import tracking as tk
-    from workbench.cli import measure_track as mt
+    from workbench.eval import tracking as mt
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "expression_dev")

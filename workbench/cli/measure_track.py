@@ -16,7 +16,7 @@ The emotion mapping is learned on the dev videos (``learn_track_mapping.py``), s
 cross-validated: learned on every other subject, tested on this one. The in-sample figures (learned
 on the same subject) and the library's prototypes (nothing learned) are printed beside it.
 
-Clear frames (the issue's rule): one true weight >= 0.6 and the others < 0.1, or all < 0.05
+The measurement is ``workbench.eval.tracking``. Clear frames (the issue's rule): one true weight >= 0.6 and the others < 0.1, or all < 0.05
 (neutral); ours: the largest weight if >= 0.3, else neutral.
 """
 from __future__ import annotations
@@ -24,135 +24,16 @@ from __future__ import annotations
 from workbench.cli._paths import REPO
 
 import argparse
-import json
 import logging
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from workbench import io
 from workbench.eval.reference import sift_reference_s
-
-log = logging.getLogger("workbench")
-CLASSES = ("neutral", "happy", "sad", "fear", "disgust", "anger", "surprise")
-
-
-def subjects(data: Path) -> list:
-    out = sorted(p for p in Path(data).glob("subject_*") if (p / "video" / "truth.json").is_file())
-    if not out:
-        raise FileNotFoundError(f"{data}: no subject_*/video/truth.json (the expression dev set)")
-    return out
-
-
-def reconstruction(subject: Path, work: Path) -> Path:
-    """WORK/<subject>: the capture reconstructed (reused when present)."""
-    rdir = Path(work) / subject.name
-    if not (rdir / "params.json").is_file():
-        from workbench.cli import reconstruct
-
-        rc = reconstruct.main([str(subject / "capture"), "--out", str(rdir), "--no-report"])
-        if rc != 0:
-            raise RuntimeError(f"reconstructing {subject / 'capture'} failed (exit {rc})")
-    return rdir
-
-
-def read_truth(subject: Path):
-    from workbench.affect.tracking import EMOTIONS
-
-    d = json.loads((subject / "video" / "truth.json").read_text())
-    W = np.array([[f["weights"][e] for e in EMOTIONS] for f in d["frames"]])
-    R = np.array([f["R_rel"] for f in d["frames"]])
-    return W, R
-
-
-def clear_labels(W) -> tuple:
-    """(clear mask, label index into CLASSES) of true weights (T, 6)."""
-    W = np.asarray(W)
-    one = ((W >= 0.6).sum(1) == 1) & ((W >= 0.1).sum(1) == 1)
-    neutral = W.max(1) < 0.05
-    return one | neutral, np.where(neutral, 0, W.argmax(1) + 1)
-
-
-def our_labels(W) -> np.ndarray:
-    W = np.asarray(W)
-    return np.where(W.max(1) >= 0.3, W.argmax(1) + 1, 0)
-
-
-def evaluate(frames, W_true, R_true) -> dict:
-    """The issue's figures for tracked frames against the truth."""
-    from workbench.affect.tracking import EMOTIONS, geodesic_deg
-
-    n = min(len(frames), len(W_true))
-    W = np.array([f.weights for f in frames[:n]])
-    Wt, Rt = np.asarray(W_true)[:n], np.asarray(R_true)[:n]
-    clear, truth = clear_labels(Wt)
-    ours = our_labels(W)
-    conf = np.zeros((7, 7), int)
-    for a, b in zip(truth[clear], ours[clear]):
-        conf[a, b] += 1
-    corr = {}
-    for k, e in enumerate(EMOTIONS):
-        sa, sb = W[:, k].std(), Wt[:, k].std()
-        corr[e] = float(np.corrcoef(W[:, k], Wt[:, k])[0, 1]) if sa > 1e-9 and sb > 1e-9 else 0.0
-    err = np.array([geodesic_deg(f.R_camera, r) for f, r in zip(frames[:n], Rt)])
-    return {"frames": n, "found": int(sum(f.found for f in frames[:n])),
-            "clear_frames": int(clear.sum()), "clear_accuracy": float((truth == ours)[clear].mean()),
-            "confusion": conf.tolist(), "correlation": corr, "correlation_median": float(np.median(list(corr.values()))),
-            "rotation_error_deg_median": float(np.median(err)), "rotation_error_deg_p90": float(np.percentile(err, 90)),
-            "rotation_error_deg_max": float(err.max())}
-
-
-def track(subject: Path, rdir: Path, config, mapping_path):
-    """(frames, seconds of tracking, video duration) with the real Tracker."""
-    from workbench.cli import track as cli_track
-
-    rec, person, camera, mapping, _ = cli_track.prepare(rdir, subject / "video" / "calib.json", subject / "capture",
-                                                         config, mapping_path)
-    t0 = time.perf_counter()
-    res = cli_track.track_video(subject / "video" / "sender.mp4", rec, person, camera, config, mapping)
-    sec = time.perf_counter() - t0
-    return res["frames"], sec, len(res["frames"]) / res["info"].fps, res["timings_s"], person
-
-
-def raw_intensities(subject: Path, rdir: Path, config):
-    """(T, k) basis intensities of the tracker without the mapping and the filter (for learning)."""
-    import dataclasses
-
-    cfg = dataclasses.replace(config, min_cutoff_hz=None)
-    frames, _, _, _, person = track(subject, rdir, cfg, None)
-    return np.array([f.intensities for f in frames]), person
-
-
-def write_mapping(path: Path, M, person, basis: str, learned_on: list) -> None:
-    from workbench.affect.tracking import EMOTIONS, feature_names
-
-    signed = M.shape[1] == 2 * len(person.basis_names) + 1
-    io.write_json(path, {
-        "what": "emotion weights = clip(matrix[e] . features, 0, 1) per emotion e, features as 'inputs' names them "
-                "(AU+ / AU- the positive and negative parts of a signed intensity, 1 the offset); intensities of the "
-                "tracker's basis fit (workbench.affect.tracking); learned by non-negative least squares of the dev "
-                "videos' true weights (another expression model: the Surrey Face Model's scan-based blendshapes) "
-                "on the tracked intensities; re-learn with python pipelines/learn_track_mapping.py when "
-                "meshes/emotions.json changes (the fingerprint names the basis it was learned on)",
-        "basis": basis, "basis_names": list(person.basis_names), "fingerprint": person.fingerprint,
-        "inputs": list(feature_names(person.basis_names, signed)),
-        "learned_on": learned_on,
-        "matrix": {e: [round(float(x), 4) for x in M[k]] for k, e in enumerate(EMOTIONS)},
-    })
-
-
-def filter_lag_frames(filtered, unfiltered, max_lag: int = 6) -> int:
-    """The shift (frames) that best aligns the filtered weights with the unfiltered ones."""
-    f, u = np.asarray(filtered, float), np.asarray(unfiltered, float)
-    best, best_c = 0, -np.inf
-    for k in range(max_lag + 1):
-        a, b = f[k:].ravel(), u[:len(u) - k].ravel()
-        c = float(np.corrcoef(a, b)[0, 1])
-        if c > best_c:
-            best, best_c = k, c
-    return best
+from workbench.eval.tracking import (CLASSES, evaluate, filter_lag_frames, raw_intensities, read_truth,
+                                     reconstruction, subjects, track, write_mapping)
 
 
 def _confusion_text(conf) -> str:

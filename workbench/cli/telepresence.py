@@ -298,15 +298,15 @@ def record_camera(index: int, seconds: float, path: Path) -> Path:
 
 
 def track_sender(rdir: Path, video: Path, calib: Path | None, capture: Path | None, fps_out: int | None = None):
-    """Track the sender's video (``workbench.cli.track``) into an Animation at the video's rate."""
+    """Track the sender's video (``workbench.affect.video_tracking``) into an Animation at the video's rate."""
     from workbench.affect import tracking as tk
-    from workbench.cli import track as cli_track
+    from workbench.affect import video_tracking as vt
     from workbench.telepresence import codec as tp
 
     config = tk.TrackerConfig()
-    rec, person, camera, mapping, _ = cli_track.prepare(rdir, calib, capture, config)
-    res = cli_track.track_video(video, rec, person, camera, config, mapping, keep_all=True)
-    warnings = cli_track.check_result(video, res, cli_track.eye_distance_px(person, camera.K))
+    rec, person, camera, mapping, _ = vt.prepare_tracking(rdir, calib, capture, config)
+    res = vt.track_video(video, rec, person, camera, config, mapping, keep_all=True)
+    warnings = vt.check_result(video, res, vt.eye_distance_px(person, camera.K))
     for w in warnings:
         log.warning("telepresence: %s", w)
     frames = res["frames"]
@@ -320,7 +320,7 @@ def track_sender(rdir: Path, video: Path, calib: Path | None, capture: Path | No
            "method": {"landmark_calibration": res["person"].calibration, "basis": config.basis,
                       "mapping": mapping.source},
            "speed": {"track_s_over_video_s": sum(res["timings_s"].values()) / (len(frames) / fps)},
-           "frames": cli_track.frame_records(frames)}
+           "frames": vt.frame_records(frames)}
     rgb = [np.ascontiguousarray(res["kept"][i][:, :, ::-1]) for i in range(len(frames))]
     return Tracked(anim, fps, rgb, doc, video.name)
 

@@ -19,14 +19,14 @@ relative to its pose in the reconstruction in the video camera's frame: a head p
 ``R_camera (X - c) + c``), ``track.html`` (weights and pose over time, a filmstrip of frames beside
 the avatar at the tracked weights and pose, per-stage timings as a fraction of real time) and
 ``filmstrip.png``. Files appear only when everything succeeded; on failure DIR gets error.json and
-the exit status is 2 for invalid input, 1 otherwise (README: Exit codes).
+the exit status is 2 for invalid input, 1 otherwise (README: Exit codes). The work is
+``workbench.affect.video_tracking`` (the tracked video, track.json) and ``workbench.report.track``
+(track.html, the filmstrip).
 """
 from __future__ import annotations
 
 import argparse
-import html
 import logging
-import math
 import sys
 import time
 from pathlib import Path
@@ -37,189 +37,7 @@ from workbench import io
 
 log = logging.getLogger("workbench")
 RESULT_FILES = ("track.json", "track.html", "filmstrip.png")
-NO_FACE_WARN_S = 1.0          # a stretch without a face at least this long gets a warning
-# median fit residual / eye distance above this: probably someone else. On the dev videos the
-# same person gave 0.029-0.030, the other person's reconstruction 0.043-0.052
-IDENTITY_RESIDUAL = 0.037
 FILMSTRIP_FRAMES = 8
-
-
-def no_face_stretches(found, fps: float, min_s: float = NO_FACE_WARN_S) -> list:
-    """[(first, last)] frame ranges without a face lasting at least ``min_s`` seconds."""
-    out, start = [], None
-    for i, f in enumerate(list(found) + [True]):
-        if not f and start is None:
-            start = i
-        elif f and start is not None:
-            if (i - start) / fps >= min_s:
-                out.append((start, i - 1))
-            start = None
-    return out
-
-
-def eye_distance_px(person, K) -> float:
-    """Distance of the inner eye corners of the neutral face projected by K (face scale, px)."""
-    from workbench.template import load_template
-
-    kp = load_template("full").key_points
-    X = person.neutral_mm[[kp["left_eye_inner_corner"], kp["right_eye_inner_corner"]]]
-    x = X @ np.asarray(K).T
-    x = x[:, :2] / x[:, 2:]
-    return float(np.linalg.norm(x[0] - x[1]))
-
-
-def track_video(video: Path, rec, person, camera, config, mapping, keep_frames=(), keep_all: bool = False) -> dict:
-    """Run the tracker over ``video``; frames listed in ``keep_frames`` (all with ``keep_all``)
-    are kept (BGR) for figures."""
-    from workbench.affect import tracking as tk
-
-    cap, info = tk.open_video(video)
-    cap.release()
-    if (info.width, info.height) != tuple(camera.image_size):
-        from workbench.io import CaptureError
-
-        raise CaptureError(f"{video}: frames are {info.width}x{info.height} px but the calibration ({camera.source}) "
-                           f"is for {camera.image_size[0]}x{camera.image_size[1]} px: pass the video camera's own "
-                           "calibration with --calib CALIB_JSON", file=video, field="image_size")
-    frames, kept = [], {}
-    timings = {"decode": 0.0, "landmarks": 0.0, "fit": 0.0, "map_filter": 0.0}
-    tracker = tk.Tracker(person, camera.K, camera.dist, mapping, config, camera.image_size)
-    try:
-        it = tk.video_frames(video)
-        while True:
-            t0 = time.perf_counter()
-            try:
-                i, t_s, img = next(it)
-            except StopIteration:
-                break
-            timings["decode"] += time.perf_counter() - t0
-            fr = tracker.step(img, t_s)
-            for k, v in fr.timings_s.items():
-                timings[k] += v
-            frames.append(fr)
-            if keep_all or i in keep_frames:
-                kept[i] = img
-    finally:
-        tracker.close()
-    return {"info": info, "frames": frames, "kept": kept, "timings_s": timings, "person": tracker.person}
-
-
-def _svg_plot(t, series: dict, title: str, ylabel: str, ylim=None, width=820, height=230, found=None) -> str:
-    """Line plot of named series over time (self-contained SVG); grey bands where no face was found."""
-    colours = ["#d62728", "#1f77b4", "#9467bd", "#2ca02c", "#ff7f0e", "#17becf", "#8c564b"]
-    t = np.asarray(t, float)
-    vals = np.concatenate([np.asarray(v, float) for v in series.values()])
-    lo, hi = ylim if ylim else (float(np.nanmin(vals)), float(np.nanmax(vals)))
-    if hi - lo < 1e-9:
-        hi = lo + 1.0
-    L, R, T, B = 50, 110, 24, 30
-    tx = lambda x: L + (width - L - R) * (x - t[0]) / max(t[-1] - t[0], 1e-9)  # noqa: E731
-    ty = lambda y: T + (height - T - B) * (1 - (y - lo) / (hi - lo))  # noqa: E731
-    p = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" font-family="sans-serif" '
-         f'font-size="11"><text x="{L}" y="14" font-weight="bold">{html.escape(title)}</text>']
-    if found is not None:
-        dt = (t[-1] - t[0]) / max(len(t) - 1, 1)
-        for i, f in enumerate(found):
-            if not f:
-                p.append(f'<rect x="{tx(t[i] - dt / 2):.1f}" y="{T}" width="{max(tx(t[0] + dt) - tx(t[0]), 1):.1f}" '
-                         f'height="{height - T - B}" fill="#ddd"/>')
-    for k in range(5):
-        y = lo + (hi - lo) * k / 4
-        p.append(f'<line x1="{L}" x2="{width - R}" y1="{ty(y):.1f}" y2="{ty(y):.1f}" stroke="#eee"/>'
-                 f'<text x="{L - 4}" y="{ty(y) + 4:.1f}" text-anchor="end">{y:.3g}</text>')
-    for k in range(int(t[-1]) + 1):
-        p.append(f'<text x="{tx(k):.1f}" y="{height - B + 14}" text-anchor="middle">{k}</text>')
-    p.append(f'<text x="{(L + width - R) / 2}" y="{height - 4}" text-anchor="middle" fill="#666">time (s)</text>'
-             f'<text x="12" y="{(T + height - B) / 2}" fill="#666" transform="rotate(-90 12 {(T + height - B) / 2})" '
-             f'text-anchor="middle">{html.escape(ylabel)}</text>')
-    for j, (name, v) in enumerate(series.items()):
-        c = colours[j % len(colours)]
-        pts = " ".join(f"{tx(a):.1f},{ty(b):.1f}" for a, b in zip(t, np.asarray(v, float)) if math.isfinite(b))
-        p.append(f'<polyline fill="none" stroke="{c}" stroke-width="1.5" points="{pts}"/>'
-                 f'<text x="{width - R + 8}" y="{T + 14 * j + 8}" fill="{c}">{html.escape(name)}</text>')
-    return "".join(p) + "</svg>"
-
-
-def _filmstrip(rec, texture, res, indices) -> np.ndarray | None:
-    """Rows of (video frame, avatar at the tracked weights and pose) for ``indices``."""
-    import cv2
-
-    from workbench.affect import library as affect
-    from workbench.telepresence import codec as tp
-
-    model = tp.receiver_model(rec.template, affect.load_library(rec.template.variant))
-    face_mm = (rec.face_cam_mm - rec.sim.t) @ rec.sim.R
-    cam = tp.video_camera(face_mm, 200, 220)
-    draw = tp.FrameRenderer(model, texture, cam, "auto") if texture is not None else None
-    tiles = []
-    for i in indices:
-        img = res["kept"].get(i)
-        if img is None:
-            continue
-        fr = res["frames"][i]
-        h, w = img.shape[:2]
-        s = 220 / h
-        vid = cv2.resize(img[:, :, ::-1], (int(round(w * s)), 220), interpolation=cv2.INTER_AREA)
-        parts = [vid]
-        if draw is not None:
-            parts.append(draw(tp.animate(model, face_mm, fr.weights, fr.pose_deg)))
-        tile = np.concatenate(parts, axis=1)
-        cap = np.full((40, tile.shape[1], 3), 255, np.uint8)
-        top = max(zip(fr.weights, tp.EMOTIONS))
-        lab1 = f"frame {i}, {fr.t_s:.2f} s" + ("" if fr.found else " (no face: held)")
-        lab2 = (f"{top[1]} {top[0]:.2f}" if top[0] >= 0.3 else "neutral") + \
-            f"  yaw {fr.pose_deg[0]:+.0f} pitch {fr.pose_deg[1]:+.0f} roll {fr.pose_deg[2]:+.0f}"
-        cv2.putText(cap, lab1, (6, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(cap, lab2, (6, 33), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        tiles.append(np.concatenate([tile, cap], axis=0))
-    if not tiles:
-        return None
-    wmax = max(t.shape[1] for t in tiles)
-    tiles = [np.pad(t, ((0, 0), (0, wmax - t.shape[1]), (0, 0)), constant_values=255) for t in tiles]
-    cols = 2
-    rows = []
-    for r in range(0, len(tiles), cols):
-        row = tiles[r:r + cols]
-        while len(row) < cols:
-            row.append(np.full_like(tiles[0], 255))
-        rows.append(np.concatenate(row, axis=1))
-    return np.concatenate(rows, axis=0)
-
-
-def frame_records(frames) -> list:
-    from workbench.affect.tracking import EMOTIONS
-
-    out = []
-    for f in frames:
-        out.append({"index": f.index, "t_s": round(f.t_s, 4), "found": bool(f.found),
-                    "weights": {e: round(float(w), 4) for e, w in zip(EMOTIONS, f.weights)},
-                    "pose_deg": {k: round(float(v), 3) for k, v in zip(("yaw", "pitch", "roll"), f.pose_deg)},
-                    "R_camera": np.round(f.R_camera, 6).tolist(),
-                    **({"held": True} if f.held else {}),
-                    "residual_px": None if not math.isfinite(f.residual_px) else round(f.residual_px, 3)})
-    return out
-
-
-def check_result(video: Path, res: dict, eye_px: float) -> list:
-    """Warnings (and StageError when no face at all) for the tracked frames."""
-    from workbench.types import StageError
-
-    frames, fps = res["frames"], res["info"].fps
-    found = [f.found for f in frames]
-    warnings = []
-    if not any(found):
-        raise StageError("track", f"{video}: MediaPipe's face mesh found no face in any of the {len(frames)} frames "
-                         "(is the face in view, lit and at least ~80 px wide?)")
-    for a, b in no_face_stretches(found, fps):
-        warnings.append(f"{video.name}: no face in frames {a}-{b} ({(b - a + 1) / fps:.1f} s); the stream holds "
-                        f"the values of frame {a - 1 if a > 0 else 'none (zeros)'} there")
-    res_px = np.array([f.residual_px for f in frames if f.found])
-    rel = float(np.median(res_px)) / eye_px
-    if rel > IDENTITY_RESIDUAL:
-        warnings.append(f"{video.name}: the reconstruction fits this face badly (median landmark residual "
-                        f"{np.median(res_px):.1f} px = {rel:.3f} of the eye distance, above {IDENTITY_RESIDUAL}): "
-                        "the video probably shows someone else than the reconstruction, or another camera")
-    return warnings
 
 
 def run(video: Path, rdir: Path, out: Path, calib: Path | None = None, capture: Path | None = None,
@@ -230,105 +48,46 @@ def run(video: Path, rdir: Path, out: Path, calib: Path | None = None, capture: 
     return result
 
 
-def prepare(rdir: Path, calib: Path | None, capture: Path | None, config, mapping_path="default"):
-    """(reconstruction, person, camera, mapping, timings): everything the sender needs before frame 0."""
-    from workbench.affect import tracking as tk
+def _avatar(rec, texture):
+    """avatar(weights, pose_deg) -> the telepresence receiver's render of the face, 220 px high."""
+    from workbench.affect import library as affect
+    from workbench.telepresence import codec as tp
 
-    timings = {}
-    t0 = time.perf_counter()
-    rec, person, camera, mapping = tk.prepare_sender(rdir, calib, capture, config, mapping_path)
-    timings["load_and_calibrate"] = time.perf_counter() - t0
-    return rec, person, camera, mapping, timings
+    model = tp.receiver_model(rec.template, affect.load_library(rec.template.variant))
+    face_mm = (rec.face_cam_mm - rec.sim.t) @ rec.sim.R
+    draw = tp.FrameRenderer(model, texture, tp.video_camera(face_mm, 200, 220), "auto")
+    return lambda weights, pose_deg: draw(tp.animate(model, face_mm, weights, pose_deg))
 
 
 def _run(video: Path, rdir: Path, out: Path, calib, capture, config, mapping_path) -> dict:
-    from workbench import io
     from workbench.affect import tracking as tk
+    from workbench.affect import video_tracking as vt
+    from workbench.report.track import filmstrip, track_report
 
     config = config or tk.TrackerConfig()
     t_all = time.perf_counter()
-    rec, person, camera, mapping, timings = prepare(rdir, calib, capture, config, mapping_path)
+    rec, person, camera, mapping, timings = vt.prepare_tracking(rdir, calib, capture, config, mapping_path)
     cap, info = tk.open_video(video)
     cap.release()
     n_guess = max(info.n_frames, 1)
     keep = set(np.linspace(0, n_guess - 1, FILMSTRIP_FRAMES).round().astype(int).tolist())
-    res = track_video(video, rec, person, camera, config, mapping, keep)
-    info, frames = res["info"], res["frames"]
-    n = len(frames)
-    duration = n / info.fps
-    warnings = check_result(video, res, eye_distance_px(person, camera.K))
+    res = vt.track_video(video, rec, person, camera, config, mapping, keep)
+    warnings = vt.check_result(video, res, vt.eye_distance_px(person, camera.K))
     for w in warnings:
         log.warning("track: %s", w)
     timings.update(res["timings_s"])
     t1 = time.perf_counter()
     tex_path = Path(rdir) / "face_texture.png"
     texture = io.read_image_rgb(tex_path) if tex_path.is_file() else None
-    strip = _filmstrip(rec, texture, res, sorted(keep))
+    strip = filmstrip(res, sorted(keep), None if texture is None else _avatar(rec, texture))
     if strip is not None:
         io.write_image_rgb(out / "filmstrip.png", strip)
     timings["filmstrip"] = time.perf_counter() - t1
-    found = [f.found for f in frames]
-    track_s = sum(v for k, v in res["timings_s"].items())
-    doc = {
-        "video": video.name, "reconstruct_dir": rec.name, "fps": info.fps, "n_frames": n, "duration_s": duration,
-        "camera": {"source": camera.source, "image_size": list(camera.image_size), "K": camera.K.tolist(),
-                   "dist": camera.dist.tolist()},
-        "frame": "video camera, OpenCV axes (x right, y down, z forward), mm; R_camera: head point X moves to "
-                 "R_camera (X - c) + c, relative to the head's pose in the reconstruction; pose_deg: "
-                 "workbench.telepresence.codec.pose_matrix(yaw, pitch, roll) = the same rotation in the face frame",
-        "method": {"landmarks": "MediaPipe face mesh 0.10 (tracking mode), face oval left out",
-                   "landmark_calibration": res["person"].calibration, "basis": config.basis,
-                   "basis_names": list(person.basis_names), "mapping": mapping.source,
-                   "filter": ("none" if config.min_cutoff_hz is None else
-                              f"one-euro on the weights, min cutoff {config.min_cutoff_hz} Hz, beta {config.beta}"
-                              + ("; and on the rotation" if config.filter_pose else "; rotation unfiltered"))},
-        "found_frames": int(sum(found)), "found_fraction": sum(found) / n,
-        "residual_px_median": float(np.median([f.residual_px for f in frames if f.found])),
-        "warnings": warnings,
-        "speed": {"track_s_over_video_s": track_s / duration,
-                  "stages_over_video_s": {k: v / duration for k, v in res["timings_s"].items()},
-                  "note": "wall time of each stage over the video's duration (1 = real time), one compute thread"},
-        "frames": frame_records(frames),
-    }
+    doc = vt.track_document(video, rec, person, camera, config, mapping, res, warnings)
     io.write_json(out / "track.json", doc)
     timings["total"] = time.perf_counter() - t_all
-    _report(out, doc, frames, strip is not None, texture is not None, timings)
+    track_report(out, doc, res["frames"], strip is not None, texture is not None, timings)
     return doc
-
-
-def _report(out: Path, doc: dict, frames, have_strip: bool, have_avatar: bool, timings: dict) -> None:
-    from workbench.affect.tracking import EMOTIONS
-    from workbench.report.html import Report
-
-    t = [f.t_s for f in frames]
-    found = [f.found for f in frames]
-    rep = Report(f"Track: {doc['video']} with {doc['reconstruct_dir']}")
-    rep.add_text("What this is", (
-        f"{doc['n_frames']} frames at {doc['fps']:g} fps ({doc['duration_s']:.1f} s); face found on "
-        f"{doc['found_frames']} ({100 * doc['found_fraction']:.1f} %). Per frame MediaPipe's face mesh, then the "
-        f"head pose and the {doc['method']['basis']} intensities fitted jointly to the landmarks (the person's own "
-        f"fitted face and displacement fields; landmarks calibrated on: {doc['method']['landmark_calibration']}), "
-        f"then the emotion weights ({doc['method']['mapping']}) and the filter ({doc['method']['filter']}). "
-        "Grey bands: no face (the values of the last found frame are held)."))
-    if doc["warnings"]:
-        rep.add_table("Warnings", [{"warning": w} for w in doc["warnings"]])
-    W = np.array([f.weights for f in frames])
-    P = np.array([f.pose_deg for f in frames])
-    rep.add_html("<figure>" + _svg_plot(t, {e: W[:, k] for k, e in enumerate(EMOTIONS)}, "Emotion weights",
-                                        "weight", (0.0, 1.0), found=found) + "</figure>")
-    rep.add_html("<figure>" + _svg_plot(t, {n: P[:, k] for k, n in enumerate(("yaw", "pitch", "roll"))},
-                                        "Head pose (stream convention)", "degrees", found=found) + "</figure>")
-    if have_strip:
-        rep.add_figure("Filmstrip: video frame and the avatar at the tracked weights and pose", "filmstrip.png",
-                       "avatar: the telepresence receiver's emotion rule and pose" if have_avatar else
-                       "no face_texture.png in the reconstruction: video frames only")
-    sp = doc["speed"]
-    rep.add_table("Speed as a fraction of real time (wall time / video duration)",
-                  [{"stage": k, "fraction_of_real_time": v} for k, v in sp["stages_over_video_s"].items()]
-                  + [{"stage": "track (sum)", "fraction_of_real_time": sp["track_s_over_video_s"]}])
-    rep.add_config(doc["method"], "Method")
-    rep.add_timings({k: v for k, v in timings.items() if k != "total"})
-    rep.write(out, "track.html")
 
 
 def main(argv=None) -> int:

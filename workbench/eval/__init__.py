@@ -31,6 +31,8 @@ _EXPORTS = {
     "stereo_metrics": "evaluation",
     "surface_distance_mm": "evaluation",
     "true_right_px": "evaluation",
+    # transfer
+    "transfer_comparison": "transfer",
     # scan_eval
     "align_scan_to_mesh": "scan_eval",
     "read_gt_five_points": "scan_eval",

@@ -19,7 +19,6 @@ _EXPORTS = {
     "Report": "html",
     "colorbar_png": "html",
     "colormap_rgb": "html",
-    "display_path": "html",
     "format_value": "html",
     "histogram_png": "html",
     "mesh_viewer_html": "html",
@@ -28,12 +27,17 @@ _EXPORTS = {
     "template_axes": "smoothing",
     "write_smoothing_figures": "smoothing",
     # pages
+    "animate_report": "pages",
     "capture_label": "pages",
     "match_figure": "pages",
     "reconstruct_report": "pages",
     "sample_texture": "pages",
     "skin_figure": "pages",
     "stereo_page": "pages",
+    # track
+    "filmstrip": "track",
+    "svg_plot": "track",
+    "track_report": "track",
 }
 __all__ = sorted(_EXPORTS)
 

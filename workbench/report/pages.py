@@ -229,3 +229,37 @@ def sample_texture(texture: np.ndarray, uvs: np.ndarray) -> np.ndarray:
     c = np.clip((uvs[:, 0] * w).astype(int), 0, w - 1)
     r = np.clip((uvs[:, 1] * h).astype(int), 0, h - 1)
     return texture[r, c]
+
+
+def animate_report(title: str, result: dict, shown0, shown_faces, shown_uvs, shown_tex, shown: dict, timings: dict):
+    """The page of ``workbench animate``: ``result`` is animate.json's content, ``shown0`` /
+    ``shown`` the displayed avatar's neutral and emotion vertices (template frame, mm) on
+    ``shown_faces`` with ``shown_uvs`` into ``shown_tex``; emotions_grid.png and
+    interpolation_strip.png beside the page. Returns the Report."""
+    import json
+
+    from workbench.report.html import Report, mesh_viewer_html
+
+    method, steps, comparison = result["transfer"], result["steps"], result["comparison"]
+    tex_stats, bandwidth, validation = result["texture"], result["bandwidth"], result["gltf_validation"]
+    rep = Report(title)
+    rep.add_text("Method", f"Emotions (EMFACS prototypes from FACS AU fields, meshes/emotions.json) transferred "
+                 f"to the fitted face by '{method}' transfer in the face's own template frame. "
+                 "See meshes/EMOTIONS.md for the AU magnitudes.")
+    rep.add_figure("Six emotions and neutral (frontal, textured)", "emotions_grid.png")
+    rep.add_figure(f"Neutral to happy in {steps} steps", "interpolation_strip.png")
+    rep.add_table("Transfer on the template itself (max error, mm)", comparison["on_template"])
+    rep.add_table("Percentage vs deformation transfer on the fitted face (mm)", comparison["on_fitted_face"])
+    rep.add_table("Per-region displacement ratio target / source", comparison["region_ratio_target_over_source"])
+    tex_rows = [{"measure": k, **v} for k, v in tex_stats.items() if k.startswith("photometric")]
+    if tex_rows:
+        rep.add_table("Texture: left-only vs left+right blend (photometric error, grey levels)", tex_rows)
+        rep.add_text("Texture note", tex_stats.get("note", ""))
+    rep.add_table("Bandwidth", {k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in bandwidth.items()})
+    rep.add_table("glTF validation", validation)
+    rep.add_html("<h2>Interactive avatar</h2><p>Drag to rotate; the sliders blend the emotions (morph targets, "
+                 "as in avatar.glb).</p>" + mesh_viewer_html(
+                     shown0, shown_faces, colors=sample_texture(shown_tex, shown_uvs),
+                     morph_targets={n: v for n, v in shown.items() if n != "neutral"}))
+    rep.add_timings({k: v for k, v in timings.items() if k != "total"})
+    return rep

@@ -8,6 +8,9 @@ from __future__ import annotations
 from workbench._lazy import lazy_exports
 
 _EXPORTS = {
+    # folder_texture
+    "face_texture": "folder_texture",
+    "resolve_capture_dir": "folder_texture",
     # skin_texture
     "SkinTextureConfig": "skin_texture",
     "make_skin_texture": "skin_texture",
