@@ -11,18 +11,16 @@ from __future__ import annotations
 from workbench.cli._paths import REPO
 
 import argparse
-import html
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
 
-ROOT = REPO
-
-from workbench import io, log
+from workbench import io
 from workbench.types import StageError
+
+ROOT = REPO
 
 
 def _step(n: int, total: int, text: str) -> float:
@@ -30,49 +28,21 @@ def _step(n: int, total: int, text: str) -> float:
     return time.perf_counter()
 
 
-def _index(out: Path, capture_dir: Path, sections: list[dict], timings: dict) -> Path:
-    rows = []
-    for s in sections:
-        thumb = f'<a href="{html.escape(s["href"])}"><img src="{html.escape(s["thumb"])}" alt="{html.escape(s["title"])}"></a>' \
-            if s.get("thumb") else ""
-        facts = "".join(f"<li>{html.escape(k)}: {html.escape(str(v))}</li>" for k, v in s.get("facts", {}).items())
-        rows.append(f'<section><h2><a href="{html.escape(s["href"])}">{html.escape(s["title"])}</a></h2>'
-                    f'{thumb}<ul>{facts}</ul></section>')
-    t = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.1f} s</td></tr>" for k, v in timings.items())
-    page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>workbench demo</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}}
-section{{border-top:1px solid #ccc;padding:0.5em 0}} img{{max-width:100%;max-height:320px;border:1px solid #ddd}}
-table{{border-collapse:collapse}} td{{padding:2px 10px;border-bottom:1px solid #eee}}</style></head>
-<body><h1>Parametric face modelling and affect synthesis — demo</h1>
-<p>Input: the bundled synthetic capture <code>{html.escape(_relative(capture_dir, out))}</code> (a parallel stereo rig; the
-face is the template deformed within its bounds and textured with a procedural skin, so its ground truth is
-exact). Each section links to its pipeline's full report.</p>
-{''.join(rows)}
-<h2>Time per step</h2><table>{t}</table>
-<p>Figures are ray-cast on the CPU (Open3D's Embree scene, <code>workbench/render/rendering.py</code>): no display, GPU or
-renderer process.</p></body></html>
-"""
-    path = out / "index.html"
-    io.write_text(path, page)
-    return path
-
-
-def _relative(path: Path, start: Path) -> str:
-    """``path`` as the outputs name it: relative, never an absolute path of this machine."""
-    from workbench.io import display_path
-
-    return display_path(path, start)
-
-
 def run(capture_dir: Path, out: Path) -> Path:
+    """Every step into OUT (built beside it, published when all succeeded); returns OUT/index.html."""
+    out = Path(out)
+    with io.staged_output(out, ("stereo", "reconstruct", "animate", "smooth", "index.html", "error.json")) as tmp:
+        _run(capture_dir, tmp)
+    return out / "index.html"
+
+
+def _run(capture_dir: Path, out: Path) -> None:
     from workbench.cli import animate
     from workbench.cli import smooth_compare
-
     from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
     from workbench.pipeline import reconstruct_folder, stereo_folder
+    from workbench.report.pages import demo_index
 
-    out.mkdir(parents=True, exist_ok=True)
     timings, sections, total = {}, [], 4
     t = _step(1, total, "stereo front end (skin, corners, matching, depth)")
     stereo_folder(capture_dir, out / "stereo", matcher="relaxation")
@@ -112,7 +82,7 @@ def run(capture_dir: Path, out: Path) -> Path:
               for m, e in q["methods"].items()}
     sections.append({"title": "Smoothing (figs 7, 8)", "href": "smooth/report.html", "thumb": "smooth/shaded.png",
                      "facts": sfacts})
-    return _index(out, capture_dir, sections, timings)
+    demo_index(out, io.display_path(capture_dir, out), sections, timings)
 
 
 def main(argv=None) -> int:

@@ -29,6 +29,7 @@ _EXPORTS = {
     # pages
     "animate_report": "pages",
     "capture_label": "pages",
+    "demo_index": "pages",
     "match_figure": "pages",
     "reconstruct_report": "pages",
     "sample_texture": "pages",

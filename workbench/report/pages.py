@@ -263,3 +263,35 @@ def animate_report(title: str, result: dict, shown0, shown_faces, shown_uvs, sho
                      morph_targets={n: v for n, v in shown.items() if n != "neutral"}))
     rep.add_timings({k: v for k, v in timings.items() if k != "total"})
     return rep
+
+
+def demo_index(out: Path, capture_name: str, sections: list[dict], timings: dict) -> Path:
+    """OUT/index.html of ``workbench demo``: one section per step (title, href, thumb, facts)
+    linking its report, and the seconds per step; ``capture_name`` as the page names the input."""
+    import html
+
+    rows = []
+    for s in sections:
+        thumb = f'<a href="{html.escape(s["href"])}"><img src="{html.escape(s["thumb"])}" alt="{html.escape(s["title"])}"></a>' \
+            if s.get("thumb") else ""
+        facts = "".join(f"<li>{html.escape(k)}: {html.escape(str(v))}</li>" for k, v in s.get("facts", {}).items())
+        rows.append(f'<section><h2><a href="{html.escape(s["href"])}">{html.escape(s["title"])}</a></h2>'
+                    f'{thumb}<ul>{facts}</ul></section>')
+    t = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.1f} s</td></tr>" for k, v in timings.items())
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>workbench demo</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}}
+section{{border-top:1px solid #ccc;padding:0.5em 0}} img{{max-width:100%;max-height:320px;border:1px solid #ddd}}
+table{{border-collapse:collapse}} td{{padding:2px 10px;border-bottom:1px solid #eee}}</style></head>
+<body><h1>Parametric face modelling and affect synthesis — demo</h1>
+<p>Input: the bundled synthetic capture <code>{html.escape(capture_name)}</code> (a parallel stereo rig; the
+face is the template deformed within its bounds and textured with a procedural skin, so its ground truth is
+exact). Each section links to its pipeline's full report.</p>
+{''.join(rows)}
+<h2>Time per step</h2><table>{t}</table>
+<p>Figures are ray-cast on the CPU (Open3D's Embree scene, <code>workbench/render/rendering.py</code>): no display, GPU or
+renderer process.</p></body></html>
+"""
+    path = out / "index.html"
+    io.write_text(path, page)
+    return path
