@@ -236,7 +236,7 @@ def test_dev_sets_automatic_landmarks_fit_like_clicked():
 def test_setup_examples(tmp_path):
     """The three example captures: rig types, the geometry each set-up implies, and a fit within
     0.5 mm rigid median with the true calibration (measured 0.17 / 0.18 / 0.38 mm)."""
-    from workbench.cli import make_setup_examples as mse
+    from workbench.synth import setup_examples as mse
     from workbench.eval.evaluation import read_ground_truth
     from workbench.pipeline import build_config, reconstruct
     from workbench.eval.scan_eval import read_gt_five_points, scan_to_mesh
