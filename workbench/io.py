@@ -710,10 +710,10 @@ def _check_ply_triangles(path: Path) -> None:
     data = path.read_bytes()
     head_end = data.find(b"end_header")
     if head_end < 0:
-        raise CaptureError(f"{path}: not a PLY file (no end_header)", file=path)
+        raise CaptureError(f"{path}: not a triangle mesh (not a PLY file: no end_header)", file=path)
     header = data[:head_end].decode("ascii", "replace").splitlines()
     if not header or header[0].strip() != "ply":
-        raise CaptureError(f"{path}: not a PLY file (first line {header[0]!r})", file=path)
+        raise CaptureError(f"{path}: not a triangle mesh (not a PLY file: first line {header[0]!r})", file=path)
     if not any("format ascii" in h for h in header):
         return
     counts, order = {}, []
