@@ -10,7 +10,6 @@ _EXPORTS = {
     # benchmark
     "BenchmarkConfig": "benchmark",
     "SMOOTHING_VARIANTS": "benchmark",
-    "SubjectOutputs": "benchmark",
     "SubjectResult": "benchmark",
     "VARIANTS": "benchmark",
     "bar_chart_png": "benchmark",
@@ -20,6 +19,10 @@ _EXPORTS = {
     "strip_timings": "benchmark",
     "summarize": "benchmark",
     "worker_setup": "benchmark",
+    # benchmark_run
+    "run_benchmark": "benchmark_run",
+    "write_benchmark_report": "benchmark_run",
+    "write_subject": "benchmark_run",
     # evaluation
     "GroundTruth": "evaluation",
     "mask_iou": "evaluation",
@@ -28,9 +31,12 @@ _EXPORTS = {
     "stereo_metrics": "evaluation",
     "surface_distance_mm": "evaluation",
     "true_right_px": "evaluation",
+    # transfer
+    "transfer_comparison": "transfer",
     # scan_eval
     "align_scan_to_mesh": "scan_eval",
     "read_gt_five_points": "scan_eval",
+    "read_gt_scan": "scan_eval",
     "scan_to_mesh": "scan_eval",
 }
 __all__ = sorted(_EXPORTS)

@@ -14,21 +14,31 @@ _EXPORTS = {
     "distortion_field_png": "calibration",
     "model_comparison_rows": "calibration",
     "per_view_errors_png": "calibration",
+    "write_calibration_report": "calibration",
     # html
     "Report": "html",
     "colorbar_png": "html",
     "colormap_rgb": "html",
-    "display_path": "html",
     "format_value": "html",
     "histogram_png": "html",
     "mesh_viewer_html": "html",
+    # smoothing
+    "smoothing_report": "smoothing",
+    "template_axes": "smoothing",
+    "write_smoothing_figures": "smoothing",
     # pages
+    "animate_report": "pages",
     "capture_label": "pages",
+    "demo_index": "pages",
     "match_figure": "pages",
     "reconstruct_report": "pages",
     "sample_texture": "pages",
     "skin_figure": "pages",
     "stereo_page": "pages",
+    # track
+    "filmstrip": "track",
+    "svg_plot": "track",
+    "track_report": "track",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -120,15 +120,15 @@ class Tracked:
 
 
 def track_sender(rdir: Path, video: Path, calib: Path | None, capture: Path | None, fps_out: int | None = None):
-    """Track the sender's video (as ``pipelines/track.py``: ``workbench.affect.tracking_run``) into
+    """Track the sender's video (as ``pipelines/track.py``: ``workbench.affect.video_tracking``) into
     an Animation at the video's rate."""
     from workbench.affect import tracking as tk
-    from workbench.affect import tracking_run
+    from workbench.affect import video_tracking as vt
 
     config = tk.TrackerConfig()
     rec, person, camera, mapping = tk.prepare_sender(rdir, calib, capture, config)
-    res = tracking_run.track_video(video, rec, person, camera, config, mapping, keep_all=True)
-    warnings = tracking_run.check_result(video, res, tracking_run.eye_distance_px(person, camera.K))
+    res = vt.track_video(video, rec, person, camera, config, mapping, keep_all=True)
+    warnings = vt.check_result(video, res, vt.eye_distance_px(person, camera.K))
     for w in warnings:
         log.warning("telepresence: %s", w)
     frames = res["frames"]
@@ -142,7 +142,7 @@ def track_sender(rdir: Path, video: Path, calib: Path | None, capture: Path | No
            "method": {"landmark_calibration": res["person"].calibration, "basis": config.basis,
                       "mapping": mapping.source},
            "speed": {"track_s_over_video_s": sum(res["timings_s"].values()) / (len(frames) / fps)},
-           "frames": tracking_run.frame_records(frames)}
+           "frames": vt.frame_records(frames)}
     rgb = [np.ascontiguousarray(res["kept"][i][:, :, ::-1]) for i in range(len(frames))]
     return Tracked(anim, fps, rgb, doc, video.name)
 
