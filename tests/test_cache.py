@@ -32,17 +32,17 @@ def test_unwritable_cache_only_costs_the_recomputation(tmp_path, monkeypatch):
 
 
 def test_uv_raster_from_disk_equals_the_computed_one(tmp_path, monkeypatch, template):
-    from workbench.texture import texturing
+    from workbench.texture import raster
 
     monkeypatch.setenv("WORKBENCH_CACHE_DIR", str(tmp_path / "c"))
-    monkeypatch.setattr(texturing, "_UV_RASTERS", {})
+    monkeypatch.setattr(raster, "_UV_RASTERS", {})
     uv, f = np.asarray(template.uvs, float), np.asarray(template.faces)
-    first = texturing._uv_raster(uv, f, 128)
+    first = raster.uv_raster(uv, f, 128)
     assert len(list((tmp_path / "c" / "uv_raster").glob("*.npz"))) == 1
-    monkeypatch.setattr(texturing, "_UV_RASTERS", {})             # a fresh process: only the disk copy
+    monkeypatch.setattr(raster, "_UV_RASTERS", {})             # a fresh process: only the disk copy
     calls = []
-    monkeypatch.setattr(texturing, "_raster_sparse", lambda *a, **k: calls.append(1))
-    second = texturing._uv_raster(uv, f, 128)
+    monkeypatch.setattr(raster, "_raster_sparse", lambda *a, **k: calls.append(1))
+    second = raster.uv_raster(uv, f, 128)
     assert not calls                                              # read, not rasterised again
     assert np.array_equal(first.chart, second.chart) and np.array_equal(first.chart_idx, second.chart_idx)
     assert np.array_equal(first.triangle, second.triangle)

@@ -340,7 +340,7 @@ class ReconstructionFiles:
         if self.fill_cam_mm is not None:
             io.write_ply_points(folder / "fill.ply", self.fill_cam_mm, self.fill_colors_rgb)
         if self.textured is not None:
-            from workbench.texture.texturing import write_textured_obj
+            from workbench.texture.obj_files import write_textured_obj
 
             t0, t = time.perf_counter(), self.textured
             write_textured_obj(folder, t.vertices, t.faces, t.uvs, t.texture_rgb)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from workbench import io
+from workbench.texture import obj_files, raster
 from workbench.texture import texturing as tx
 
 F_PX, W_PX, H_PX, Z_MM = 500.0, 320, 240, 500.0
@@ -126,7 +127,7 @@ def test_uv_layout_template_and_xatlas(template):
 
 def test_write_textured_obj_roundtrip(tmp_path, template):
     tex = np.zeros((8, 8, 3), np.uint8)
-    paths = tx.write_textured_obj(tmp_path, template.vertices_mm, template.faces, template.uvs, tex)
+    paths = obj_files.write_textured_obj(tmp_path, template.vertices_mm, template.faces, template.uvs, tex)
     assert {p.name for p in paths.values()} == {"face.obj", "face.mtl", "face_texture.png"}
     v, f, uv_up = io.read_obj_mesh(paths["obj"])
     np.testing.assert_allclose(v, template.vertices_mm, atol=1e-6)
@@ -187,7 +188,7 @@ def _brute_raster(p, f, shape, depth=None):
 
 def test_rasterize_uv_layout_matches_brute_force(template):
     S = 96
-    tri, bary = tx.rasterize(template.uvs * S - 0.5, template.faces, (S, S))
+    tri, bary = raster.rasterize(template.uvs * S - 0.5, template.faces, (S, S))
     ref = _brute_raster(template.uvs * S - 0.5, template.faces, (S, S))
     # shared edges may go to either neighbour: compare coverage exactly, ids off the edges
     np.testing.assert_array_equal(tri >= 0, ref >= 0)
@@ -203,7 +204,7 @@ def test_rasterize_with_depth_keeps_the_nearest():
     p = rng.uniform(-5, 45, (60, 2))
     z = rng.uniform(100, 200, 60)
     f = rng.integers(0, 60, (25, 3))
-    tri, _ = tx.rasterize(p, f, (40, 40), depth=z)
+    tri, _ = raster.rasterize(p, f, (40, 40), depth=z)
     ref = _brute_raster(p, f, (40, 40), depth=z)
     np.testing.assert_array_equal(tri >= 0, ref >= 0)
     assert (tri == ref).mean() > 0.995
