@@ -42,12 +42,12 @@ Euler order ``"YXZ"``).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from workbench import _checks
+from workbench.conversions import matrix_from_euler_yxz_deg
 from workbench.geometry import vertex_adjacency
 
 from workbench.telepresence.bits import crc32_arrays
@@ -181,18 +181,9 @@ def face_frame_mm(vertices_cam_mm, camera_from_template) -> np.ndarray:
 
 
 def pose_matrix(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
-    """(3, 3) ``R_y(yaw) R_x(pitch) R_z(roll)`` in the face frame (three.js Euler "YXZ").
-
-    Examples
-    --------
-    >>> np.round(pose_matrix(90, 0, 0) @ [0, 0, 1.0], 6).tolist()
-    [1.0, 0.0, 0.0]
-    """
-    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
-    Ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
-    Rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
-    Rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
-    return Ry @ Rx @ Rz
+    """(3, 3) ``R_y(yaw) R_x(pitch) R_z(roll)`` in the face frame (three.js Euler "YXZ"): the
+    stream's head pose (:func:`workbench.conversions.matrix_from_euler_yxz_deg`)."""
+    return matrix_from_euler_yxz_deg(yaw_deg, pitch_deg, roll_deg)
 
 
 def animate(model: ReceiverModel, neutral_mm, weights, pose_deg=None) -> np.ndarray:
