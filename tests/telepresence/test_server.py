@@ -575,6 +575,27 @@ class _Source:
         self.closed = True
 
 
+def _receive_until_the_source_ends(srv, report_painted: bool = False) -> list:
+    """The packets a token client (no Origin) gets after the avatar and the header, until the
+    server stops with its source; with ``report_painted`` it acknowledges each as the page does."""
+    from websockets.sync.client import connect
+
+    packets = []
+    with connect(srv.ws_url, compression=None) as ws:
+        ws.recv(timeout=5)
+        ws.recv(timeout=5)
+        try:
+            while True:
+                p = ws.recv(timeout=3)
+                packets.append(p)
+                if report_painted:
+                    ws.send(json.dumps({"t": "painted", "seq": p[0] & 0x7F}))
+        except Exception:                                        # the server stops when the source ends
+            pass
+    assert srv.source_ended.wait(5)
+    return packets
+
+
 def test_frame_source_drives_the_stream_and_ends_it():
     cfg = tp.StreamConfig(fps=50, keyframe_interval=5)
     anim = tp.scripted_animation(50)
@@ -582,18 +603,7 @@ def test_frame_source_drives_the_stream_and_ends_it():
     src = _Source(values, 50.0, 40)
     srv = LiveServer("<title>t</title>", b"WBAV" + b"\0" * 8, cfg, source=src).start()
     try:
-        from websockets.sync.client import connect
-
-        with connect(srv.ws_url, compression=None) as ws:              # no Origin: the token
-            ws.recv(timeout=5)
-            ws.recv(timeout=5)
-            packets = []
-            try:
-                while True:
-                    packets.append(ws.recv(timeout=3))
-            except Exception:                                        # the server stops when the source ends
-                pass
-        assert srv.source_ended.wait(5)
+        packets = _receive_until_the_source_ends(srv)
     finally:
         srv.stop()
     st = srv.stats()
@@ -612,8 +622,6 @@ def test_read_times_of_a_source_give_read_to_painted_latency():
     """A source that says when it read each frame (here 80 ms before it returns it, as a tracker
     would spend) gets read -> painted statistics that are the send -> painted ones plus that time;
     a source without read times gets none."""
-    from websockets.sync.client import connect
-
     cfg = tp.StreamConfig(fps=25, keyframe_interval=5)
     values = tp.quantize(cfg, *(lambda a: (a.weights, a.pose_deg))(tp.scripted_animation(25)))
 
@@ -625,16 +633,7 @@ def test_read_times_of_a_source_give_read_to_painted_latency():
     for src, timed in ((Timed(values, 25.0, 30), True), (_Source(values, 25.0, 30), False)):
         srv = LiveServer("<title>t</title>", b"WBAV" + b"\0" * 8, cfg, source=src).start()
         try:
-            with connect(srv.ws_url, compression=None) as ws:
-                ws.recv(timeout=5)
-                ws.recv(timeout=5)
-                try:
-                    while True:
-                        p = ws.recv(timeout=3)
-                        ws.send(json.dumps({"t": "painted", "seq": p[0] & 0x7F}))
-                except Exception:                                    # the server stops when the source ends
-                    pass
-            assert srv.source_ended.wait(5)
+            _receive_until_the_source_ends(srv, report_painted=True)
         finally:
             srv.stop()
         st = srv.stats()

@@ -659,12 +659,9 @@ def mesh_viewer_html(
     """
     global _viewer_count
     _checks.check_choice(frame, "frame", ("template", "camera"))
-    v = _checks.as_array(vertices, "vertices", (-1, 3))
-    f = _checks.as_array(faces, "faces", (-1, 3), np.int64)
-    if len(v) == 0 or len(f) == 0:
-        raise ValueError(f"vertices and faces must be non-empty; got {len(v)} vertices, {len(f)} faces")
-    if f.min() < 0 or f.max() >= len(v):
-        raise ValueError(f"faces must index vertices in [0, {len(v) - 1}]; got range [{f.min()}, {f.max()}]")
+    from workbench.render.visibility import check_mesh
+
+    v, f = check_mesh(vertices, faces)
     if int(width) != width or int(height) != height or width < 64 or height < 64:
         raise ValueError(f"width, height must be integers >= 64; got {width}, {height}")
     flip = np.array([1.0, -1.0, -1.0]) if frame == "camera" else np.ones(3)  # camera -> template axes

@@ -289,11 +289,9 @@ def _measure(rdir: Path, out: Path, avatar_cfg, stream_cfg, video_crf, latency_s
         if tracked is not None and sender.get("video") is not None:
             # the sender loop live in the server (decode -> track -> encode -> send), as --serve --video
             # runs it, so the latency starts at the frame read, not at a replayed table
-            from workbench.affect import tracking as tk
-            from workbench.telepresence.sender import TrackingSource
+            from workbench.telepresence.sender import tracking_source
 
-            source = TrackingSource(tk.Sender(rdir, sender.get("calib"), sender.get("capture")),
-                                    Path(sender["video"]), stream_cfg)
+            source = tracking_source(rdir, Path(sender["video"]), stream_cfg, sender.get("calib"), sender.get("capture"))
         server = LiveServer(viewer_html(model, live=True, title=f"Telepresence: {face.name}"), package,
                             stream_cfg, values if source is None else None, source=source).start()
         try:
