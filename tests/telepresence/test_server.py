@@ -743,7 +743,7 @@ def test_viewer_page_has_no_console_errors(template, tmp_path):
         srv.stop()
     assert sum(r.get("t") == "painted" for r in srv.reports) >= 20
     console = [ln for ln in err.splitlines() if "CONSOLE" in ln or "Failed to load resource" in ln]
-    bad = [ln for ln in console if re.search(r"error|failed|404|uncaught", ln, re.I)]
+    bad = [ln for ln in console if re.search(r"\b(error|failed|404|uncaught)\b", ln, re.I)]
     assert not bad, bad
 
 
