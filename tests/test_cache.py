@@ -14,10 +14,21 @@ def test_round_trip_off_and_unreadable(tmp_path, monkeypatch):
     cache.save("uv_raster", "k1", a)
     b = cache.load("uv_raster", "k1")
     assert set(b) == {"x", "y"} and all(np.array_equal(a[k], b[k]) and a[k].dtype == b[k].dtype for k in a)
-    (tmp_path / "c" / "uv_raster" / "k2.npz").write_bytes(b"not a zip")
+    assert all(not b[k].flags.writeable and type(b[k]) is np.ndarray for k in b)   # mapped, read-only
+    (tmp_path / "c" / "uv_raster" / "k2").mkdir()
+    (tmp_path / "c" / "uv_raster" / "k2" / "x.npy").write_bytes(b"not an array")
     assert cache.load("uv_raster", "k2") is None                 # unreadable: recompute, never fail
+    np.save(tmp_path / "c" / "uv_raster" / "k2" / "x.npy", np.arange(1000))
+    with open(tmp_path / "c" / "uv_raster" / "k2" / "x.npy", "r+b") as fh:
+        fh.truncate(200)                                         # cut short: the header promises more
+    assert cache.load("uv_raster", "k2") is None
+    cache.save("uv_raster", "k1", {"x": np.zeros(3)})            # already stored: the first copy stays
+    assert np.array_equal(cache.load("uv_raster", "k1")["x"], a["x"])
+    assert not list((tmp_path / "c" / "uv_raster").glob(".*"))  # no temporary folder left behind
     with pytest.raises(ValueError, match="plain names"):
         cache.save("uv_raster", "../escape", a)
+    with pytest.raises(ValueError, match="plain names"):
+        cache.save("uv_raster", "k4", {"../x": a["x"]})
     monkeypatch.setenv("WORKBENCH_CACHE_DIR", "off")
     assert cache.cache_dir() is None and cache.load("uv_raster", "k1") is None
     cache.save("uv_raster", "k3", a)                            # a no-op, no error
@@ -38,7 +49,7 @@ def test_uv_raster_from_disk_equals_the_computed_one(tmp_path, monkeypatch, temp
     monkeypatch.setattr(raster, "_UV_RASTERS", {})
     uv, f = np.asarray(template.uvs, float), np.asarray(template.faces)
     first = raster.uv_raster(uv, f, 128)
-    assert len(list((tmp_path / "c" / "uv_raster").glob("*.npz"))) == 1
+    assert len(list((tmp_path / "c" / "uv_raster").glob("v*"))) == 1
     monkeypatch.setattr(raster, "_UV_RASTERS", {})             # a fresh process: only the disk copy
     calls = []
     monkeypatch.setattr(raster, "_raster_sparse", lambda *a, **k: calls.append(1))

@@ -8,14 +8,18 @@ kind and a key the caller derives from everything the data depends on (its input
 version of the code that makes it), so a stale entry is never read: it is simply not found. A
 cache that cannot be written (read-only home, full disk) or an unreadable entry only costs the
 recomputation; it never fails a run.
+
+An entry is a folder of ``.npy`` files, one per array, renamed into place once complete, and read
+memory-mapped: a fresh process maps the page cache instead of unzipping and copying megabytes
+(a 512 px template raster: ~1.5 ms instead of ~6 ms, docs/PERFORMANCE.md).
 """
 from __future__ import annotations
 
 import logging
 import os
 import re
+import shutil
 import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -38,36 +42,42 @@ def _path(kind: str, key: str) -> Path | None:
         return None
     if not re.fullmatch(r"[a-z0-9_]+", kind) or not re.fullmatch(r"[A-Za-z0-9_.-]+", key):
         raise ValueError(f"cache kind and key must be plain names; got {kind!r}, {key!r}")
-    return root / kind / f"{key}.npz"
+    return root / kind / key
 
 
 def load(kind: str, key: str) -> dict | None:
-    """The arrays stored under (kind, key), or None (not cached, cache off, unreadable entry)."""
+    """The arrays stored under (kind, key), read-only and memory-mapped, or None (not cached,
+    cache off, unreadable entry)."""
     path = _path(kind, key)
-    if path is None or not path.is_file():
+    if path is None or not path.is_dir():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        out = {p.stem: np.asarray(np.load(p, mmap_mode="r", allow_pickle=False))   # plain read-only views
+               for p in sorted(path.glob("*.npy"))}
+    except (OSError, ValueError, EOFError) as exc:
         log.debug("cache: ignoring unreadable %s (%s)", path, exc)
         return None
+    return out or None
 
 
 def save(kind: str, key: str, arrays: dict) -> None:
-    """Store ``arrays`` (name -> ndarray) under (kind, key); silently skipped when it cannot be written."""
+    """Store ``arrays`` (plain name -> ndarray) under (kind, key); silently skipped when it cannot
+    be written. Another process storing the same entry at the same time keeps its copy."""
     path = _path(kind, key)
     if path is None:
         return
+    if not all(re.fullmatch(r"[A-Za-z0-9_]+", name) for name in arrays):
+        raise ValueError(f"cache array names must be plain names; got {sorted(arrays)}")
+    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        tmp = tempfile.mkdtemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
+        for name, a in arrays.items():
+            np.save(os.path.join(tmp, f"{name}.npy"), np.ascontiguousarray(a), allow_pickle=False)
+        os.rename(tmp, path)                 # atomic; fails when the entry already exists
+        tmp = None
     except OSError as exc:
         log.debug("cache: could not write %s (%s)", path, exc)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)

@@ -23,6 +23,28 @@ from workbench import THREAD_ENV_VARS  # workbench itself imports no numpy
 for _var in THREAD_ENV_VARS:
     os.environ.setdefault(_var, "1")
 
+
+def _reuse_freed_memory() -> None:
+    """glibc's allocator hands every block over 128 KB (the threshold rises only as blocks are
+    freed) to mmap and back to the system on free, so a fresh process pays fresh-page faults on
+    every image-sized temporary that a long-running one reuses from its heap. Arrays up to 32 MB
+    (glibc's ceiling) come from the heap and up to 256 MB of freed heap is kept for reuse: a
+    fresh reconstruct 10-20 % faster (docs/PERFORMANCE.md). Not glibc (musl, macOS): unchanged."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    mallopt(M_MMAP_THRESHOLD, 32 << 20)
+    mallopt(M_TRIM_THRESHOLD, 256 << 20)
+
+
+_reuse_freed_memory()
+
 # subcommand -> module in workbench/cli/, with its one-line purpose
 COMMANDS = {
     "stereo": ("stereo", "stereo front end: capture -> verified sparse 3-D face points"),

@@ -8,9 +8,10 @@ match (Lowe, 0.8), the best of 3 (machines of one kind differ several-fold in sp
 ratio does not). Per capture (default: the four subjects of the shared stereo dev set, else
 the bundled sample):
 
-- ``core``    : timings.json ``total`` of a reconstruct without texture or report (the method);
+- ``core``    : timings.json ``total`` (the method, before texture and report), median of the
+                capture's three reconstructs in the bench process;
 - ``texture`` : timings.json ``texture`` (the bake; writing face.obj / face_texture.png is
-                ``texture_files``), with
+                ``texture_files``), median of the same three, with
                 the bake alone (median of 5 bakes of the same reconstruction) and the texture's
                 PNG encoding beside it;
 - ``report``  : wall time of a reconstruct with texture and report minus one without the report
@@ -19,7 +20,9 @@ the bundled sample):
 
 With ``--cold N`` (default 3) each capture is also reconstructed in fresh processes
 (``eval.speed.cold_runs``): the first with an empty derived-data cache (``workbench.cache``), then
-N with the cache it left, printed beside the warm figures as a ratio (fresh / warm).
+N with the cache it left, each followed by the same reconstruct in the warm bench process; the
+ratio fresh / warm is of those interleaved runs' medians (the machine's speed drifts between
+runs taken minutes apart).
 
 Then the renderer alone: a textured and an untextured front view of the template at 640x480
 and 1280x960 (median of 5), and ``--renders`` renders alternating idle gaps (sleep) and busy
@@ -88,13 +91,14 @@ def main(argv=None) -> int:
                     row[f"{k}_x_sift"] = row[f"{k}_s"] / row["sift_s"]
                 print(f"    fresh processes: core {row['fresh_total_x_sift']:.2f}x, texture "
                       f"{row['fresh_texture_x_sift']:.2f}x (warm {row['core_x_sift']:.2f}x, {row['texture_x_sift']:.2f}x; "
-                      f"fresh / warm {row['fresh_total_s'] / row['core_s']:.2f}, "
-                      f"{row['fresh_texture_s'] / row['texture_s']:.2f}); the machine's first run (empty cache): "
+                      f"fresh / warm, interleaved {row['fresh_total_s'] / row['warm_total_s']:.2f}, "
+                      f"{row['fresh_texture_s'] / row['warm_texture_s']:.2f}); the machine's first run (empty cache): "
                       f"core {row['first_total_x_sift']:.2f}x, texture {row['first_texture_x_sift']:.2f}x", flush=True)
     summary = {k: statistics.median(r[k] for r in rows) for k in rows[0] if k != "capture"}
     if args.cold > 0:
-        print(f"median fresh / warm: core {statistics.median(r['fresh_total_s'] / r['core_s'] for r in rows):.2f}, "
-              f"texture {statistics.median(r['fresh_texture_s'] / r['texture_s'] for r in rows):.2f}")
+        print(f"median fresh / warm (interleaved): core "
+              f"{statistics.median(r['fresh_total_s'] / r['warm_total_s'] for r in rows):.2f}, "
+              f"texture {statistics.median(r['fresh_texture_s'] / r['warm_texture_s'] for r in rows):.2f}")
     print("median over captures: " + ", ".join(f"{k} {summary[k]:.2f}" for k in
                                               ("core_x_sift", "texture_x_sift", "bake_x_sift", "texture_png_x_sift",
                                                "report_x_sift", "report_png_x_sift", "report_without_png_x_sift")))

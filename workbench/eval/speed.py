@@ -58,7 +58,11 @@ def bench_capture(capture_dir: Path, out: Path, bake_repeats: int = 5) -> dict:
         t0 = time.perf_counter()
         reconstruct_folder(capture_dir, full, report=True)
         t_full = time.perf_counter() - t0
-    timings = json.loads((bare / "timings.json").read_text())
+    # warm figures: medians over the three runs above (the report comes after the texture), as
+    # cold_runs takes medians over its fresh processes, so one slow run moves neither
+    runs = [json.loads((d / "timings.json").read_text()) for d in (bare, out / "bare_again", full)]
+    core_s = statistics.median(t["total"] for t in runs)          # the method, before texture and report
+    texture_s = statistics.median(t.get("texture", float("nan")) for t in runs)
     # the bake alone, and the PNG encoding of its texture, on the same reconstruction
     rec = reconstruct(capture, build_config("relaxation", "fine", "full"))
     views = [texturing.left_view(capture, rec.sparse.skin_left.mask)] + (
@@ -75,7 +79,7 @@ def bench_capture(capture_dir: Path, out: Path, bake_repeats: int = 5) -> dict:
     t_png = time.perf_counter() - t0
     sift = min(sift, sift_reference_s(capture))
     row = {"capture": capture_dir.parent.name if capture_dir.name == "capture" else capture_dir.name,
-           "sift_s": sift, "core_s": timings["total"], "texture_s": timings.get("texture", float("nan")),
+           "sift_s": sift, "core_s": core_s, "texture_s": texture_s,
            "bake_s": t_bake, "texture_png_s": t_png, "texture_size_px": int(tm.texture_rgb.shape[0]),
            "report_s": t_full - t_bare, "report_png_s": png_full.seconds - png_bare.seconds, "bare_run_s": t_bare}
     row["report_without_png_s"] = row["report_s"] - row["report_png_s"]
@@ -129,21 +133,33 @@ def bench_renders(n_renders: int, gap_s: float = 0.2) -> dict:
 def cold_runs(capture_dir: Path, out: Path, repeats: int = 3) -> dict:
     """``timings.json`` ``total`` and ``texture`` of ``pipelines/reconstruct.py --no-report`` in
     fresh processes (one thread): the first with an empty derived-data cache (a machine's first
-    run), then ``repeats`` with the cache it left (a user's later runs). Seconds; medians of the
-    cached runs."""
+    run), then ``repeats`` with the cache it left (a user's later runs), each followed by the same
+    reconstruct in this (warm) process, so that the fresh / warm ratio compares runs taken minutes
+    apart on a machine whose speed drifts by tens of per cent, not one run against another taken
+    later. Seconds; medians of the cached and of the warm runs."""
     from workbench import THREAD_ENV_VARS
+    from workbench.pipeline import reconstruct_folder
 
     repo = Path(__file__).resolve().parents[2]
     env = {**os.environ, **{v: "1" for v in THREAD_ENV_VARS}}
-    runs = []
+    runs, warm = [], []
+
+    def timed(folder):
+        t = json.loads((folder / "timings.json").read_text())
+        return t["total"], t.get("texture", float("nan"))
+
     with tempfile.TemporaryDirectory() as cache:
         env["WORKBENCH_CACHE_DIR"] = cache
         for i in range(1 + repeats):
             dst = out / f"cold_{i}"
             subprocess.run([sys.executable, str(repo / "pipelines" / "reconstruct.py"), str(capture_dir), "--out",
                             str(dst), "--no-report"], check=True, env=env, capture_output=True)
-            t = json.loads((dst / "timings.json").read_text())
-            runs.append((t["total"], t.get("texture", float("nan"))))
+            runs.append(timed(dst))
+            if i:
+                reconstruct_folder(capture_dir, out / f"warm_{i}", report=False)
+                warm.append(timed(out / f"warm_{i}"))
     return {"first_total_s": runs[0][0], "first_texture_s": runs[0][1],
             "fresh_total_s": statistics.median(r[0] for r in runs[1:]),
-            "fresh_texture_s": statistics.median(r[1] for r in runs[1:]), "fresh_runs": repeats}
+            "fresh_texture_s": statistics.median(r[1] for r in runs[1:]), "fresh_runs": repeats,
+            "warm_total_s": statistics.median(r[0] for r in warm),
+            "warm_texture_s": statistics.median(r[1] for r in warm)}

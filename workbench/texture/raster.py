@@ -181,7 +181,8 @@ class UVRaster:
 
 _UV_RASTERS: dict = {}                      # key -> UVRaster, most recently used last
 _UV_RASTER_CACHE_BYTES = 256 * 2 ** 20      # a 512 template layout takes ~6 MB, a 4096 one ~400 MB
-_UV_RASTER_VERSION = 1                      # bump when _raster_sparse changes: the on-disk entries are keyed by it
+_UV_RASTER_VERSION = 2                      # bump when _raster_sparse changes: the on-disk entries are keyed by it
+_UV_RASTER_ARRAYS = ("chart", "chart_idx", "triangle", "data", "indices", "indptr")   # an entry's arrays
 
 
 def uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> UVRaster:
@@ -201,22 +202,24 @@ def uv_raster(uv: np.ndarray, f: np.ndarray, S: int) -> UVRaster:
     hit = _UV_RASTERS.pop(key, None)
     if hit is None:
         disk_key = f"v{_UV_RASTER_VERSION}_{S}_{key[1]}"
-        stored = cache.load("uv_raster", disk_key)            # a fresh process reads it, not rasterises
-        if stored is not None and {"chart_idx", "triangle", "lam"} <= set(stored):
-            chart_idx, tk, lam32 = stored["chart_idx"], stored["triangle"], stored["lam"]
-        else:
+        stored = cache.load("uv_raster", disk_key)            # a fresh process maps it, not rasterises
+        if stored is None or set(stored) != set(_UV_RASTER_ARRAYS):
             rows, cols, tk, lam = _raster_sparse(uv * S - 0.5, f, S, S)
             chart_idx = rows * S + cols
             order = np.argsort(chart_idx, kind="stable")           # row-major: local gathers, scatters
             chart_idx, tk, lam32 = chart_idx[order], tk[order], lam[order].astype(np.float32)
-            cache.save("uv_raster", disk_key, {"chart_idx": chart_idx, "triangle": tk, "lam": lam32})
-        chart = np.zeros((S, S), bool)
-        chart.ravel()[chart_idx] = True
-        k = len(tk)
-        B = scipy.sparse.csr_matrix((lam32.ravel(), f[tk].ravel(), np.arange(0, 3 * k + 1, 3)),
-                                    shape=(k, len(uv)))
-        hit = UVRaster(chart, chart_idx, tk, B)
-        for a in (chart, chart_idx, tk, B.data, B.indices, B.indptr):
+            chart = np.zeros((S, S), bool)
+            chart.ravel()[chart_idx] = True
+            k = len(tk)
+            B = scipy.sparse.csr_matrix((lam32.ravel(), f[tk].ravel(), np.arange(0, 3 * k + 1, 3)),
+                                        shape=(k, len(uv)))
+            stored = dict(chart=chart, chart_idx=chart_idx, triangle=tk, data=B.data, indices=B.indices,
+                          indptr=B.indptr)
+            cache.save("uv_raster", disk_key, stored)
+        B = scipy.sparse.csr_matrix((stored["data"], stored["indices"], stored["indptr"]),
+                                    shape=(len(stored["triangle"]), len(uv)), copy=False)
+        hit = UVRaster(stored["chart"], stored["chart_idx"], stored["triangle"], B)
+        for a in (hit.chart, hit.chart_idx, hit.triangle, B.data, B.indices, B.indptr):
             a.setflags(write=False)
     _UV_RASTERS[key] = hit
     while sum(r.nbytes for r in _UV_RASTERS.values()) > _UV_RASTER_CACHE_BYTES and _UV_RASTERS:
