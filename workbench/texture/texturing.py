@@ -296,8 +296,6 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     StageError
         If no texel is visible in any view (the mesh is not in front of the cameras).
     """
-    import cv2
-
     from workbench.surface.closest import MeshScene
 
     v, f = _checks.triangle_mesh(vertices_left, faces)
@@ -321,59 +319,8 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
 
     per_view, stats_levels = [], {}
     for view in views:
-        # sample the pyramid level whose pixels match the texels (a large image and a small
-        # texture would otherwise cost rays and alias in proportion to the image's pixels)
-        level = _pyramid_level(v, f, uv, view, S)
-        image, Kl, mask, cam = _view_level(view, level)
-        h, w = image.shape[:2]
-        rigid = np.array_equal(view.R, np.eye(3))                  # parallel rigs: nothing to rotate
-        R32 = view.R.astype(np.float32)
-        off = (view.R @ c0 + view.t).astype(np.float32)
-        if rigid:
-            Xc = X + off                                           # = X @ I + off, bit for bit
-        else:
-            Xc = X @ R32.T
-            Xc += off                                              # (k, 3) texel points, this camera
-        z = Xc[:, 2]
-        front = z > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            px = _project_cam_f32(Xc, Kl, view.dist)               # (k, 2) raw pixels
-        px = np.where(front[:, None] & np.isfinite(px), px, np.float32(-1e9))
-        nc = nrm if rigid else nrm @ R32.T                         # (k, 3) unit normals, camera frame
-        cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(np.sqrt(np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
-        pxx, pxy = px[:, 0], px[:, 1]
-        inside = front & (pxx >= -0.5) & (pxx <= w - 0.5) & (pxy >= -0.5) & (pxy <= h - 0.5)
-        col = np.clip(np.rint(pxx), 0, w - 1).astype(np.int64)
-        row = np.clip(np.rint(pxy), 0, h - 1).astype(np.int64)
-        pix = row * w + col                                        # (k,) nearest pixel, flat
-        # first-hit depth per pixel, cast only where an inside texel looks and the ring around it
-        # (the 3x3 interior test below reads it); the same rays as a whole-box cast
-        need = np.zeros(h * w, np.uint8)
-        need[pix[inside]] = 1
-        need = cv2.dilate(need.reshape(h, w), np.ones((3, 3), np.uint8)).view(bool)
-        zb, norm_xy = first_hit_depth(scene, cam, used, need, want_normalised=bool(np.any(view.dist)))
-        # pixels whose 3x3 neighbourhood is all mesh: silhouette pixels mix in the background
-        interior = np.isfinite(zb)
-        if mask is not None:
-            interior &= mask
-        interior = cv2.erode(interior.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
-        # depth at which the nearest pixel's own ray (camera z = 1) meets the texel's triangle
-        # plane n . x = c: the texel is not on that ray, so its own depth would carry the slope
-        if norm_xy is not None:                                    # lens model: the cast's own rays
-            xn, yn = np.take(norm_xy[0], pix), np.take(norm_xy[1], pix)
-        else:
-            Ki = np.linalg.inv(Kl).astype(np.float32)
-            rowf, colf = row.astype(np.float32), col.astype(np.float32)
-            yn = Ki[1, 1] * rowf + Ki[1, 2]
-            xn = Ki[0, 0] * colf + Ki[0, 1] * rowf + Ki[0, 2]
-        n_cam = face_n @ view.R.T                                  # (m, 3)
-        c_cam = np.einsum("mc,mc->m", n_cam, view.to_cam(a_))      # (m,)
-        ncf = np.take(n_cam.astype(np.float32), tk, axis=0)        # (k, 3)
-        num = np.take(c_cam.astype(np.float32), tk)
-        den = ncf[:, 0] * xn + ncf[:, 1] * yn + ncf[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z_plane = np.where(np.abs(den) > 1e-6 * np.abs(num) / np.maximum(np.abs(z), 1e-30), num / den, z)
-        unoccluded = inside & (z_plane <= np.take(zb.ravel(), pix) + tol) & np.take(interior.ravel(), pix)
+        level, image, px, cos, inside, unoccluded = _view_visibility(view, S, v, f, uv, X, nrm, face_n, a_, tk,
+                                                                     scene, used, tol, c0)
         per_view.append((view, image, px, cos, inside, unoccluded))
         stats_levels[view.name] = level
 
@@ -469,6 +416,70 @@ def _view_level(view: View, level: int):
 def _to_uint8(values: np.ndarray) -> np.ndarray:
     """float -> uint8 as ``np.clip(np.rint(values), 0, 255)`` (round half to even)."""
     return np.clip(np.rint(values), 0, 255).astype(np.uint8)
+
+
+def _view_visibility(view: View, S: int, v, f, uv, X, nrm, face_n, a_, tk, scene, used, tol: float, c0):
+    """One view's part of :func:`bake_texture`: ``(level, image, px, cos, inside, unoccluded)``
+    for the chart's texels (pyramid level and image sampled, (k, 2) pixels, cosine to the ray,
+    inside the image, and seen: in front, unoccluded, on the mesh's interior). A function of its
+    own so that its image-sized and (k,)-sized temporaries are freed before the next view: a
+    fresh process then grows its heap less (docs/PERFORMANCE.md)."""
+    import cv2
+
+    # sample the pyramid level whose pixels match the texels (a large image and a small
+    # texture would otherwise cost rays and alias in proportion to the image's pixels)
+    level = _pyramid_level(v, f, uv, view, S)
+    image, Kl, mask, cam = _view_level(view, level)
+    h, w = image.shape[:2]
+    rigid = np.array_equal(view.R, np.eye(3))                  # parallel rigs: nothing to rotate
+    R32 = view.R.astype(np.float32)
+    off = (view.R @ c0 + view.t).astype(np.float32)
+    if rigid:
+        Xc = X + off                                           # = X @ I + off, bit for bit
+    else:
+        Xc = X @ R32.T
+        Xc += off                                              # (k, 3) texel points, this camera
+    z = Xc[:, 2]
+    front = z > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        px = _project_cam_f32(Xc, Kl, view.dist)               # (k, 2) raw pixels
+    px = np.where(front[:, None] & np.isfinite(px), px, np.float32(-1e9))
+    nc = nrm if rigid else nrm @ R32.T                         # (k, 3) unit normals, camera frame
+    cos = -np.einsum("kc,kc->k", nc, Xc) / np.maximum(np.sqrt(np.einsum("kc,kc->k", Xc, Xc)), 1e-30)
+    pxx, pxy = px[:, 0], px[:, 1]
+    inside = front & (pxx >= -0.5) & (pxx <= w - 0.5) & (pxy >= -0.5) & (pxy <= h - 0.5)
+    col = np.clip(np.rint(pxx), 0, w - 1).astype(np.int64)
+    row = np.clip(np.rint(pxy), 0, h - 1).astype(np.int64)
+    pix = row * w + col                                        # (k,) nearest pixel, flat
+    # first-hit depth per pixel, cast only where an inside texel looks and the ring around it
+    # (the 3x3 interior test below reads it); the same rays as a whole-box cast
+    need = np.zeros(h * w, np.uint8)
+    need[pix[inside]] = 1
+    need = cv2.dilate(need.reshape(h, w), np.ones((3, 3), np.uint8)).view(bool)
+    zb, norm_xy = first_hit_depth(scene, cam, used, need, want_normalised=bool(np.any(view.dist)))
+    # pixels whose 3x3 neighbourhood is all mesh: silhouette pixels mix in the background
+    interior = np.isfinite(zb)
+    if mask is not None:
+        interior &= mask
+    interior = cv2.erode(interior.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+    # depth at which the nearest pixel's own ray (camera z = 1) meets the texel's triangle
+    # plane n . x = c: the texel is not on that ray, so its own depth would carry the slope
+    if norm_xy is not None:                                    # lens model: the cast's own rays
+        xn, yn = np.take(norm_xy[0], pix), np.take(norm_xy[1], pix)
+    else:
+        Ki = np.linalg.inv(Kl).astype(np.float32)
+        rowf, colf = row.astype(np.float32), col.astype(np.float32)
+        yn = Ki[1, 1] * rowf + Ki[1, 2]
+        xn = Ki[0, 0] * colf + Ki[0, 1] * rowf + Ki[0, 2]
+    n_cam = face_n @ view.R.T                                  # (m, 3)
+    c_cam = np.einsum("mc,mc->m", n_cam, view.to_cam(a_))      # (m,)
+    ncf = np.take(n_cam.astype(np.float32), tk, axis=0)        # (k, 3)
+    num = np.take(c_cam.astype(np.float32), tk)
+    den = ncf[:, 0] * xn + ncf[:, 1] * yn + ncf[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_plane = np.where(np.abs(den) > 1e-6 * np.abs(num) / np.maximum(np.abs(z), 1e-30), num / den, z)
+    unoccluded = inside & (z_plane <= np.take(zb.ravel(), pix) + tol) & np.take(interior.ravel(), pix)
+    return level, image, px, cos, inside, unoccluded
 
 
 def _median_below_zero(values_and_masks) -> bool:
