@@ -338,7 +338,7 @@ def _edge_pixels(hit: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.nda
 # --------------------------------------------------------------------------- rendering
 
 
-def _render(
+def render_mesh_layers(
     vertices,
     faces,
     *,
@@ -350,9 +350,9 @@ def _render(
     point_size_px: float = 3.0,
     view: str = "front",
     frame: str | None = None,
-    camera=None,
-    width=None,
-    height=None,
+    camera: Camera | dict | None = None,
+    width: int | None = None,
+    height: int | None = None,
     background=(1.0, 1.0, 1.0),
     shading: str = "smooth",
     wireframe: bool = False,
@@ -363,6 +363,70 @@ def _render(
     lighting: str = "sun",
     shadow_receivers=None,
 ) -> RenderResult:
+    """Render a triangle mesh offscreen, shaded by a fixed sun light plus ambient, and return the
+    image with its layers: coverage mask, depth, triangle ids, normals and the camera (no extra
+    cost: they come from the same rays). :func:`render_mesh` returns the image alone; use the
+    layers for back-projection overlays: ``overlay_on_image(photo, res.rgb, res.coverage_mask)``.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, mm, or None (with ``faces`` None: only ``point_cloud``)
+        In the template frame (x = subject's left, y up, z toward the viewer) or the OpenCV
+        camera frame (x right, y down, z forward), see ``frame``.
+    faces : (m, 3) int, 0-based
+        Either winding; both sides are drawn.
+    vertex_colors : (n, 3) uint8, or float in [0, 1], optional
+        Per-vertex colour, interpolated; default a light neutral grey. With a texture it tints it.
+    uvs : (n, 2) float, optional
+        Per-vertex texture coordinates, u to the right, v DOWN from the top image row
+        (``v = row / height``), as in ``meshes/``. Needs ``texture``.
+    texture : (H, W, 3) uint8 RGB, optional
+    view : {"front", "left30", "right30", "profile", "camera"}
+        Standard views look at the bounding-box centre with fixed framing (module docstring);
+        ``"camera"`` renders through ``camera``.
+    frame : {"template", "camera"}, optional
+        Frame of ``vertices`` and ``point_cloud``; default "camera" for ``view="camera"``,
+        else "template". ``view="camera"`` needs "camera".
+    camera : Camera or dict, optional
+        For ``view="camera"``: a :class:`workbench.camera.Camera`, or ``K`` (3, 3) px,
+        ``width``, ``height`` px, optionally ``dist`` (5,) OpenCV distortion of the raw image, and
+        ``cam_from_world`` (4, 4), mm, for a mesh given in another frame (default identity).
+    width, height : int, optional
+        Image size for the standard views (default 640x480); for ``view="camera"`` omit them
+        or give the camera's size.
+    background : (3,) float in [0, 1]
+        Exact background RGB.
+    point_cloud : (k, 3) float, mm, optional
+        Points drawn with the mesh as depth-tested discs, in the same frame.
+    point_colors : (k, 3) uint8 or float in [0, 1], optional
+    point_size_px : float
+        Disc diameter, pixels.
+    shading : {"smooth", "flat", "unlit"}
+        Interpolated vertex normals, per-triangle normals (shows facets), or albedo only.
+    wireframe : bool
+        Draw the visible triangle edges over the surface (``line_rgb``, ``line_width_px``).
+    silhouette : bool
+        Outline silhouettes and depth steps with ``line_rgb`` (1 px, on the nearer side).
+    line_rgb : (3,) uint8 or float in [0, 1]
+    line_width_px : float
+    supersample : int in [1, 16]
+        Rays per pixel along each axis at silhouettes and depth steps (1: no anti-aliasing).
+    lighting : {"sun", "portrait"}
+        The fixed sun plus ambient, or the key (with shadows) + fill + ambient of portraits
+        (:data:`PORTRAIT_LIGHTS`), which the renders of expressions use.
+    shadow_receivers : (m,) bool, optional
+        With ``lighting="portrait"``: the triangles that receive cast shadows (default all);
+        surfaces whose colours already paint their shadow in (a mouth interior) can be left out.
+
+    Returns
+    -------
+    RenderResult (``.rgb`` the (h, w, 3) uint8 image)
+
+    Raises
+    ------
+    ValueError
+        On malformed input.
+    """
     _checks.check_choice(view, "view", VIEWS)
     _checks.check_choice(shading, "shading", SHADINGS)
     _checks.check_choice(lighting, "lighting", LIGHTINGS)
@@ -521,130 +585,10 @@ def _draw_points(rgb, depth, cam: Camera, pts_world, colors, size_px: float) -> 
     flat_depth[pix[solid]] = np.minimum(flat_depth[pix[solid]], z[solid])
 
 
-def render_mesh_layers(
-    vertices,
-    faces,
-    *,
-    vertex_colors=None,
-    uvs=None,
-    texture=None,
-    view: str = "front",
-    frame: str | None = None,
-    camera: dict | None = None,
-    width: int | None = None,
-    height: int | None = None,
-    background=(1.0, 1.0, 1.0),
-    point_cloud=None,
-    point_colors=None,
-    point_size_px: float = 3.0,
-    shading: str = "smooth",
-    wireframe: bool = False,
-    silhouette: bool = False,
-    line_rgb=DEFAULT_LINE_RGB,
-    line_width_px: float = 1.0,
-    supersample: int = SUPERSAMPLE,
-    lighting: str = "sun",
-    shadow_receivers=None,
-) -> RenderResult:
-    """Render a mesh like :func:`render_mesh` and return the layers too: coverage mask, depth,
-    triangle ids, normals and the camera (no extra cost: they come from the same rays).
-
-    Use it for back-projection overlays: ``overlay_on_image(photo, res.rgb, res.coverage_mask)``.
-    """
-    return _render(
-        vertices, faces, vertex_colors=vertex_colors, uvs=uvs, texture=texture, view=view,
-        frame=frame, camera=camera, width=width, height=height, background=background,
-        point_cloud=point_cloud, point_colors=point_colors, point_size_px=point_size_px, shading=shading,
-        wireframe=wireframe, silhouette=silhouette, line_rgb=line_rgb, line_width_px=line_width_px,
-        supersample=supersample, lighting=lighting, shadow_receivers=shadow_receivers,
-    )
-
-
-def render_mesh(
-    vertices,
-    faces,
-    *,
-    vertex_colors=None,
-    uvs=None,
-    texture=None,
-    view: str = "front",
-    frame: str | None = None,
-    camera: dict | None = None,
-    width: int | None = None,
-    height: int | None = None,
-    background=(1.0, 1.0, 1.0),
-    point_cloud=None,
-    point_colors=None,
-    point_size_px: float = 3.0,
-    shading: str = "smooth",
-    wireframe: bool = False,
-    silhouette: bool = False,
-    line_rgb=DEFAULT_LINE_RGB,
-    line_width_px: float = 1.0,
-    supersample: int = SUPERSAMPLE,
-    lighting: str = "sun",
-    shadow_receivers=None,
-) -> np.ndarray:
-    """Render a triangle mesh offscreen, shaded by a fixed sun light plus ambient.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float, mm
-        In the template frame (x = subject's left, y up, z toward the viewer) or the OpenCV
-        camera frame (x right, y down, z forward), see ``frame``.
-    faces : (m, 3) int, 0-based
-        Either winding; both sides are drawn.
-    vertex_colors : (n, 3) uint8, or float in [0, 1], optional
-        Per-vertex colour, interpolated; default a light neutral grey. With a texture it tints it.
-    uvs : (n, 2) float, optional
-        Per-vertex texture coordinates, u to the right, v DOWN from the top image row
-        (``v = row / height``), as in ``meshes/``. Needs ``texture``.
-    texture : (H, W, 3) uint8 RGB, optional
-    view : {"front", "left30", "right30", "profile", "camera"}
-        Standard views look at the bounding-box centre with fixed framing (module docstring);
-        ``"camera"`` renders through ``camera``.
-    frame : {"template", "camera"}, optional
-        Frame of ``vertices`` and ``point_cloud``; default "camera" for ``view="camera"``,
-        else "template". ``view="camera"`` needs "camera".
-    camera : Camera or dict, optional
-        For ``view="camera"``: a :class:`workbench.camera.Camera`, or ``K`` (3, 3) px,
-        ``width``, ``height`` px, optionally ``dist`` (5,) OpenCV distortion of the raw image, and
-        ``cam_from_world`` (4, 4), mm, for a mesh given in another frame (default identity).
-    width, height : int, optional
-        Image size for the standard views (default 640x480); for ``view="camera"`` omit them
-        or give the camera's size.
-    background : (3,) float in [0, 1]
-        Exact background RGB.
-    point_cloud : (k, 3) float, mm, optional
-        Points drawn with the mesh as depth-tested discs, in the same frame.
-    point_colors : (k, 3) uint8 or float in [0, 1], optional
-    point_size_px : float
-        Disc diameter, pixels.
-    shading : {"smooth", "flat", "unlit"}
-        Interpolated vertex normals, per-triangle normals (shows facets), or albedo only.
-    wireframe : bool
-        Draw the visible triangle edges over the surface (``line_rgb``, ``line_width_px``).
-    silhouette : bool
-        Outline silhouettes and depth steps with ``line_rgb`` (1 px, on the nearer side).
-    line_rgb : (3,) uint8 or float in [0, 1]
-    line_width_px : float
-    supersample : int in [1, 16]
-        Rays per pixel along each axis at silhouettes and depth steps (1: no anti-aliasing).
-    lighting : {"sun", "portrait"}
-        The fixed sun plus ambient, or the key (with shadows) + fill + ambient of portraits
-        (:data:`PORTRAIT_LIGHTS`), which the renders of expressions use.
-    shadow_receivers : (m,) bool, optional
-        With ``lighting="portrait"``: the triangles that receive cast shadows (default all);
-        surfaces whose colours already paint their shadow in (a mouth interior) can be left out.
-
-    Returns
-    -------
-    (h, w, 3) uint8 RGB
-
-    Raises
-    ------
-    ValueError
-        On malformed input.
+def render_mesh(vertices, faces, **options) -> np.ndarray:
+    """Render a triangle mesh offscreen: the (h, w, 3) uint8 RGB image of
+    :func:`render_mesh_layers`, which lists the keyword ``options`` (views, frames, cameras,
+    textures, point clouds, shading, lines, lighting).
 
     Examples
     --------
@@ -653,13 +597,7 @@ def render_mesh(
     >>> img.shape, img[24, 32].tolist() != [255, 255, 255], img[0, 0].tolist()
     ((48, 64, 3), True, [255, 255, 255])
     """
-    return _render(
-        vertices, faces, vertex_colors=vertex_colors, uvs=uvs, texture=texture, view=view,
-        frame=frame, camera=camera, width=width, height=height, background=background,
-        point_cloud=point_cloud, point_colors=point_colors, point_size_px=point_size_px, shading=shading,
-        wireframe=wireframe, silhouette=silhouette, line_rgb=line_rgb, line_width_px=line_width_px,
-        supersample=supersample, lighting=lighting, shadow_receivers=shadow_receivers,
-    ).rgb
+    return render_mesh_layers(vertices, faces, **options).rgb
 
 
 def render_points(
@@ -688,7 +626,7 @@ def render_points(
     """
     if not point_size_px > 0:
         raise ValueError(f"point_size_px must be > 0; got {point_size_px}")
-    return _render(
+    return render_mesh_layers(
         None, None, point_cloud=points, point_colors=colors, point_size_px=point_size_px,
         view=view, frame=frame, camera=camera, width=width, height=height, background=background,
     ).rgb
