@@ -6,23 +6,16 @@ Usage::
         [--iterations K] [--gt GT_MESH_PLY]
 
 MESH is a PLY or OBJ triangle mesh (mm; ``workbench.meshio.read_mesh``). The comparison is
-``workbench.surface.comparison``, the figures and page ``workbench.report.smoothing``. Subdivision methods (loop, ls3loop, butterfly) run
+``workbench.surface.comparison``, the figures and page ``workbench.report.smoothing``.
+Subdivision methods (loop, ls3loop, butterfly) run
 ``smoothing.subdivide`` K times (K in 1..3) carrying the UVs (template UVs for template-
 connectivity meshes, the OBJ's ``vt`` otherwise); fairing methods (taubin, hclaplacian) run
 ``smoothing.fair`` with 10 K steps. With ``--gt`` the scan-to-mesh error of the GT vertices
 within 95 mm of the GT nose tip (gt/landmarks.json beside the GT mesh, else the GT vertex
-nearest the camera) is measured before and after. Writes into OUT_DIR:
-
-- ``shaded.png``: every mesh flat-shaded and untextured (each triangle its own normal, so the
-  facets are the geometry itself), front and left 30 deg;
-- ``wireframe_closeup.png``: the same close-up (around the nose tip) of every mesh, flat-shaded
-  with its visible edges drawn;
-- ``curvature.png``: mean curvature per vertex (cotangent Laplacian) on one colour scale, with
-  its colour bar in 1/mm;
-- ``distance.png``: each method's distance to the input surface, colour bar in mm;
-- ``hist_aspect.png``, ``hist_dihedral.png``: before (the input) and after (each method)
-  histograms of triangle aspect ratio and dihedral angle, overlaid per method;
-- ``quality.json`` and ``report.html`` (tables with units in the headers).
+nearest the camera) is measured before and after. Writes into OUT_DIR the figures that
+:func:`workbench.report.smoothing.write_smoothing_figures` lists (``shaded.png``,
+``wireframe_closeup.png``, ``curvature.png``, ``distance.png``, ``hist_aspect.png``,
+``hist_dihedral.png``), ``quality.json`` and ``report.html`` (tables with units in the headers).
 
 Inputs are named relative to OUT_DIR in the outputs, never by an absolute path.
 """
