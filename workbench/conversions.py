@@ -1,5 +1,6 @@
-"""Conversions every stage uses: rotation vectors (Rodrigues), Euler angles, cross-product
-matrices, intrinsics of a scaled image, bilinear sampling.
+"""Conversions every stage uses: rotation vectors (Rodrigues), axis rotations and Euler angles,
+cross-product matrices, intrinsics of a scaled image, bilinear sampling (of images, of
+measurement maps, of textures by UV), undistorted pixels.
 
 One implementation of each, so that two stages given the same input compute the same bits.
 Pixel convention: OpenCV, integer coordinates are pixel centres, x = column, y = row.
@@ -11,8 +12,8 @@ import math
 
 import numpy as np
 
-__all__ = ["bilinear_with_spread", "euler_yxz_deg", "matrix_from_euler_yxz_deg", "rodrigues", "rotation_angle_deg",
-           "sample_bilinear", "scale_K", "skew"]
+__all__ = ["bilinear_with_spread", "euler_yxz_deg", "matrix_from_euler_yxz_deg", "rodrigues", "rot_x", "rot_y",
+           "rot_z", "rotation_angle_deg", "rotation_vector", "sample_bilinear", "sample_texture_uv", "scale_K", "skew"]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -50,7 +51,21 @@ def rodrigues(om: np.ndarray) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + skew(om)
     K = skew(om / th)
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * K @ K
+
+
+def rotation_vector(R: np.ndarray) -> np.ndarray:
+    """(3,) rotation vector (axis times angle, rad) of a rotation matrix, the inverse of
+    :func:`rodrigues` (scipy's ``as_rotvec``).
+
+    Examples
+    --------
+    >>> np.round(rotation_vector(rodrigues(np.array([0.1, -0.2, 0.3]))), 12).tolist()
+    [0.1, -0.2, 0.3]
+    """
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.asarray(R, np.float64)).as_rotvec()
 
 
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
@@ -65,6 +80,24 @@ def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
+def rot_x(deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``deg`` degrees about the x axis (right-handed)."""
+    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``deg`` degrees about the y axis (right-handed)."""
+    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def rot_z(deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``deg`` degrees about the z axis (right-handed)."""
+    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
 def matrix_from_euler_yxz_deg(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
     """(3, 3) ``R_y(yaw) R_x(pitch) R_z(roll)``, degrees (three.js Euler order ``"YXZ"``).
 
@@ -73,11 +106,7 @@ def matrix_from_euler_yxz_deg(yaw_deg: float, pitch_deg: float, roll_deg: float)
     >>> np.round(matrix_from_euler_yxz_deg(90, 0, 0) @ [0, 0, 1.0], 6).tolist()
     [1.0, 0.0, 0.0]
     """
-    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
-    Ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
-    Rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
-    Rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
-    return Ry @ Rx @ Rz
+    return rot_y(yaw_deg) @ rot_x(pitch_deg) @ rot_z(roll_deg)
 
 
 def euler_yxz_deg(R: np.ndarray) -> np.ndarray:
@@ -154,6 +183,31 @@ def bilinear_with_spread(img: np.ndarray, uv_px: np.ndarray) -> tuple[np.ndarray
     val = (taps[:, 0] * (1 - a) * (1 - b) + taps[:, 1] * a * (1 - b)
            + taps[:, 2] * (1 - a) * b + taps[:, 3] * a * b)
     return val, taps.max(axis=1) - taps.min(axis=1)
+
+
+def sample_texture_uv(tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(k, 2) UVs (v down, texel centres at ``(j + 0.5) / w``) -> (k, 3) float32 RGB in [0, 1],
+    bilinear with float32 weights and edges clamped: the synthetic renderer's texture lookup
+    (exact weights, where :func:`sample_bilinear` quantises them to 1/32 px).
+
+    ``tex`` is (h, w, 3) uint8, or float32 already scaled to [0, 1].
+
+    Examples
+    --------
+    >>> tex = np.array([[[0, 0, 0], [255, 255, 255]]], np.uint8)
+    >>> sample_texture_uv(tex, np.array([[0.5, 0.5]])).round(3).tolist()
+    [[0.5, 0.5, 0.5]]
+    """
+    h, w = tex.shape[:2]
+    x = np.clip(uv[:, 0] * w - 0.5, 0.0, w - 1.0)
+    y = np.clip(uv[:, 1] * h - 0.5, 0.0, h - 1.0)
+    x0 = np.minimum(x.astype(np.int64), w - 2)
+    y0 = np.minimum(y.astype(np.int64), h - 2)
+    ax, ay = (x - x0).astype(np.float32)[:, None], (y - y0).astype(np.float32)[:, None]
+    t = (tex if tex.dtype == np.float32 else tex.astype(np.float32) / np.float32(255.0)).reshape(-1, 3)
+    i = y0 * w + x0                                              # flat texel index: np.take is the fast gather
+    return ((1 - ax) * (1 - ay) * np.take(t, i, 0) + ax * (1 - ay) * np.take(t, i + 1, 0)
+            + (1 - ax) * ay * np.take(t, i + w, 0) + ax * ay * np.take(t, i + w + 1, 0))
 
 
 def undistort_px(points_px, K, dist) -> np.ndarray:

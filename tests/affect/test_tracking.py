@@ -11,7 +11,7 @@ import pytest
 from workbench.acquire.landmarks_auto import face_oval
 from workbench.affect import emotion_mapping as em
 from workbench.affect import tracking as tk
-from workbench.conversions import rodrigues, rotation_angle_deg
+from workbench.conversions import rodrigues, rotation_angle_deg, rotation_vector
 from workbench.affect.library import read_fitted_face
 from workbench import telepresence as tp
 
@@ -39,7 +39,7 @@ def test_stream_pose_matches_codec_pose_matrix():
 def test_rodrigues_and_geodesic():
     R = rodrigues(np.radians([3.0, 0, 4.0]))
     assert rotation_angle_deg(R, np.eye(3)) == pytest.approx(5.0, abs=1e-9)
-    np.testing.assert_allclose(tk.rotvec(R), np.radians([3.0, 0, 4.0]), atol=1e-12)
+    np.testing.assert_allclose(rotation_vector(R), np.radians([3.0, 0, 4.0]), atol=1e-12)
 
 
 def test_one_euro_holds_a_constant_and_follows_a_step():

@@ -14,7 +14,7 @@ import pytest
 
 from workbench import io
 from workbench import synth as sy
-from workbench.synth.maths import rot_y
+from workbench.conversions import bilinear_with_spread, rot_y
 from workbench.texture.skin_texture import SkinTextureConfig, make_skin_texture
 from workbench.template import load_template
 
@@ -219,7 +219,7 @@ def test_depth_back_projects_to_landmarks(written):
         depth_mm = depth / 10.0
         for name in io.KEY_POINT_NAMES:
             uv = np.array(gt[name][f"uv_{side}"])
-            z = sy.bilinear_depth(depth_mm, uv[None])[0]
+            z = bilinear_with_spread(depth_mm, uv[None])[0][0]
             p_cam = z * np.linalg.inv(K) @ np.array([uv[0], uv[1], 1.0])
             p_left = p_cam if side == "left" else R.T @ (p_cam - t)
             assert np.linalg.norm(p_left - np.array(gt[name]["xyz_left"])) < 0.5, (side, name)
@@ -601,7 +601,7 @@ def test_lens_distortion_in_the_written_capture(tmp_path):
         assert np.abs(uv - pin).max() > 0.05                                # the distortion is really there
         # the depth map is sampled along the exact ray of each raw pixel centre
         depth = cv2.imread(str(out / "gt" / f"depth_{side}.png"), cv2.IMREAD_UNCHANGED) / 10.0
-        z = sy.bilinear_depth(depth, uv)
+        z = bilinear_with_spread(depth, uv)[0]
         xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist, criteria=crit).reshape(-1, 2)
         p_cam = z[:, None] * np.hstack([xy, np.ones((5, 1))])
         p_left = (p_cam - ts) @ Rs

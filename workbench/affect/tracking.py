@@ -69,7 +69,7 @@ from workbench.acquire.landmarks_auto import LandmarkDetector, face_oval
 from workbench.affect.emotion_mapping import EMOTIONS, MAPPING_FILE, Mapping, load_mapping
 from workbench.affect.video_source import camera_frames, open_video, read_video_calib, video_frames
 from workbench.camera import Camera
-from workbench.conversions import rodrigues, scale_K, undistort_px
+from workbench.conversions import rodrigues, rotation_vector, scale_K, undistort_px
 from workbench.types import StageError
 
 log = logging.getLogger("workbench")
@@ -195,7 +195,7 @@ class PersonModel:
         """(n, 3) landmark model of the head turned by ``R`` (the reconstruction's pose at I)."""
         if self.pose_gradient_mm is None:
             return self.landmarks_mm
-        return self.landmarks_mm + self.pose_gradient_mm @ rotvec(R)
+        return self.landmarks_mm + self.pose_gradient_mm @ rotation_vector(R)
 
 
 def basis_fields(library, basis: str = "au"):
@@ -285,13 +285,6 @@ def pose_gradient(person: PersonModel, faces, uvs, texture, K, image_size, angle
 
 
 # ----------------------------------------------------------------------------- rotations
-
-
-def rotvec(R) -> np.ndarray:
-    """Rotation vector (rad) of a rotation matrix."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(np.asarray(R, float)).as_rotvec()
 
 
 def stream_pose_deg(R_camera, cam_R) -> np.ndarray:
@@ -566,7 +559,7 @@ class Tracker:
         tm["fit"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         w = self.mapping.weights(self.state.a, self.person.prototypes)
-        rv = rotvec(R_out)
+        rv = rotation_vector(R_out)
         if self._filt_w is not None:
             w = np.clip(self._filt_w(w, t_s), 0.0, 1.0)
             if self.config.filter_pose:

@@ -26,7 +26,7 @@ import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from workbench import _checks
-from workbench.conversions import skew
+from workbench.conversions import rodrigues, skew
 from workbench.geometry import Similarity
 from workbench.fit.correspondence import Correspondence, CorrespondenceConfig, hungarian_correspondence
 from workbench.template import Template
@@ -117,17 +117,6 @@ def _fit_alpha_paper(template: Template, D: np.ndarray, vidx, targets, normals=N
     return np.clip(alpha, -1.0, 1.0)
 
 
-def _rodrigues(om: np.ndarray) -> np.ndarray:
-    """Rotation of the rotation vector ``om``. Kept apart from :func:`workbench.conversions.rodrigues`:
-    it rounds ``((1 - cos) K) @ K``, not ``(1 - cos) (K @ K)``, so the last bit differs (on ~15 %
-    of random inputs) and the fit's outputs are pinned byte-identical."""
-    th = float(np.linalg.norm(om))
-    if th < 1e-12:
-        return np.eye(3)
-    Kx = skew(om / th)
-    return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
-
-
 def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: Similarity, kp=None,
                             fit_alpha: bool = True, lower=None, weights=None):
     """Bounded least squares for alpha together with a small template-frame similarity.
@@ -187,7 +176,7 @@ def _solve_alpha_similarity(Dx, x_rest, c, n, alpha_now, config: FitConfig, T: S
     if not n_sim:
         return alpha, T
     om, tau = x[p:p + 3], x[p + 3:p + 6]
-    sS, RS = float(np.exp(x[p + 6])) if n_sim == 7 else 1.0, _rodrigues(om)
+    sS, RS = float(np.exp(x[p + 6])) if n_sim == 7 else 1.0, rodrigues(om)
     tS = c0 + tau - sS * RS @ c0
     # cam_from_template o S: x_cam = s R (sS RS v + tS) + t
     return alpha, Similarity(T.R @ RS, T.scale * T.R @ tS + T.t, T.scale * sS)

@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from workbench.acquire import calibration as cal
-from workbench.conversions import rotation_angle_deg
+from workbench.conversions import rotation_angle_deg, rotation_vector
 from workbench.report.html import PALETTE_RGB, Report
 
 
@@ -233,7 +233,7 @@ def calibration_report(result, board: cal.BoardSpec, figures: dict, config: cal.
     r.add_table("Intrinsics", _camera_rows(cams))
     if stereo:
         R = result.R_right_from_left
-        rvec_deg = np.degrees(_rodrigues(R))
+        rvec_deg = np.degrees(rotation_vector(R))
         r.add_table("Extrinsics (X_right = R X_left + t, mm)", {
             "t mm": np.round(result.t_right_from_left_mm, 3).tolist(), "baseline mm": round(result.baseline_mm, 3),
             "rotation angle deg": round(rotation_angle_deg(R, np.eye(3)), 4),
@@ -261,12 +261,6 @@ def calibration_report(result, board: cal.BoardSpec, figures: dict, config: cal.
                      f"{png}: detected corners (green), reprojections (red), corner 0 ringed; half size")
     r.add_config(config)
     return r
-
-
-def _rodrigues(R):
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(R, np.float64))[0].reshape(3)
 
 
 def write_calibration_report(folder, fc, board: cal.BoardSpec, config: cal.CalibrationConfig) -> None:

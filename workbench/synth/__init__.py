@@ -4,8 +4,8 @@ A face capture is built from ``rig`` (the two cameras), ``scene`` (the textured 
 the render-only objects, with ``textures`` for their procedural albedo), ``conditions`` (clutter,
 lens and camera effects of real captures), ``placement`` (where the face and the condition objects
 go), ``raycast`` (the renderer) and ``capture`` (both views, the key points, test captures written
-in the dev-set format); ``maths`` holds their small shared maths. ``board_synth`` renders
-calibration boards.
+in the dev-set format); rotations and samplers come from :mod:`workbench.conversions`.
+``board_synth`` renders calibration boards.
 
 Public names are imported lazily from their modules (``import workbench.synth`` stays cheap).
 """
@@ -54,8 +54,6 @@ _EXPORTS = {
     "RenderedView": "raycast",
     "render_view": "raycast",
     "visible_from": "raycast",
-    # maths
-    "bilinear_depth": "maths",
     # capture
     "SyntheticCapture": "capture",
     "build_test_capture": "capture",

@@ -30,7 +30,8 @@ import numpy as np
 
 from workbench import _checks
 from workbench.camera import Camera
-from workbench.synth.maths import rotation_about_axis, supersample_centres
+from workbench.conversions import rodrigues
+from workbench.synth.raycast import supersample_centres
 
 _ALBEDO_DARK, _ALBEDO_LIGHT, _ALBEDO_SURROUND = 0.08, 0.88, 0.35
 _TEXELS_PER_MM = 8.0          # a 25 mm square is 200 texels: far finer than a supersample here
@@ -262,8 +263,8 @@ def random_board_poses(
         ray = np.linalg.solve(cam0.K, [u, v, 1.0])
         tilt = np.deg2rad(rng.uniform(0.3, 1.0) * max_tilt_deg)
         phi = rng.uniform(0, 2 * np.pi)
-        R = (rotation_about_axis([np.cos(phi), np.sin(phi), 0.0], tilt)
-             @ rotation_about_axis([0, 0, 1.0], rng.uniform(-0.35, 0.35)))
+        R = (rodrigues(np.array([np.cos(phi), np.sin(phi), 0.0]) * tilt)      # unit axes
+             @ rodrigues(np.array([0, 0, 1.0]) * rng.uniform(-0.35, 0.35)))
         t = ray * z - R @ mid_b
         X = obj @ R.T + t
         ok = True

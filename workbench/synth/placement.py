@@ -14,7 +14,7 @@ from workbench import _checks
 from workbench.camera import Camera
 from workbench.io import KEY_POINT_NAMES
 from workbench.synth.conditions import CaptureConditions
-from workbench.synth.maths import rot_x, rot_y, rot_z
+from workbench.conversions import rot_x, rot_y, rot_z
 from workbench.synth.rig import StereoRig
 from workbench.synth.scene import Ellipsoid, NeckCylinder, Panel, Scene, SubjectMesh
 from workbench.types import StageError

@@ -21,11 +21,23 @@ import numpy as np
 
 from workbench import _checks
 from workbench.camera import Camera
+from workbench.conversions import sample_texture_uv
 from workbench.synth.conditions import CaptureConditions
-from workbench.synth.maths import bilinear_texture, supersample_centres
 from workbench.synth.scene import LABELS, Ellipsoid, Scene, SubjectMesh
 
 DEPTH_UNITS_PER_MM = 10  # depth PNGs store Z in 0.1 mm
+
+
+def supersample_centres(start_px: int, stop_px: int, s: int) -> np.ndarray:
+    """Positions (px) of the s supersamples per pixel of pixels [start_px, stop_px) along one image axis.
+
+    Integer positions are pixel centres, so pixel i's samples sit at i + (k + 0.5) / s - 0.5, k < s.
+
+    >>> supersample_centres(0, 2, 2).tolist()
+    [-0.25, 0.25, 0.75, 1.25]
+    """
+    return (np.arange(start_px * s, stop_px * s) + 0.5) / s - 0.5
+
 
 
 @dataclass(frozen=True)
@@ -295,7 +307,7 @@ def _trace(g: _ViewGeometry, xs: np.ndarray, ys: np.ndarray, shade: bool) -> _Tr
             nrm = np.einsum("kj,kjc->kc", b, g.normals32[f])
             shade_f = scene.ambient + scene.diffuse * np.maximum(0.0, (nrm @ light.astype(np.float32))
                                                                  / np.linalg.norm(nrm, axis=1))
-            colour[fi] = bilinear_texture(g.texture32, uv) * shade_f[:, None].astype(np.float32)
+            colour[fi] = sample_texture_uv(g.texture32, uv) * shade_f[:, None].astype(np.float32)
     return _Trace(label, z, face, colour, hidden)
 
 

@@ -18,7 +18,7 @@ import numpy as np
 from workbench import _checks
 from workbench.camera import Camera, check_image_size
 from workbench.io import RIG_TYPES, Calibration
-from workbench.synth.maths import rot_y, skew
+from workbench.conversions import rot_y, skew
 
 PIXEL_CONVENTION = "integer (u, v) is a pixel centre; u right (column), v down (row)"
 EXTRINSICS_CONVENTION = "X_right = R @ X_left + t (OpenCV stereoCalibrate convention)"

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import _checks
-from workbench.synth.maths import bilinear_texture
+from workbench.conversions import sample_texture_uv
 from workbench.synth.textures import lookup, noise_texture, wall_mottle_gain
 
 WALL_STYLES = ("plain", "tiles", "stripes")
@@ -61,7 +61,7 @@ class SubjectMesh:
 
     def skin_rgb(self) -> np.ndarray:
         """(3,) float64 0..255: the median texture colour at the vertices' UVs (the skin tone)."""
-        return np.median(bilinear_texture(self.texture_rgb, self.uvs), axis=0).astype(np.float64) * 255.0
+        return np.median(sample_texture_uv(self.texture_rgb, self.uvs), axis=0).astype(np.float64) * 255.0
 
 
 PANEL_STYLES = ("board", "wood")

@@ -97,7 +97,7 @@ def _head_turn_capture(mesh, scene, camera, turn_deg: float, key_vertices, confi
     """
     from workbench.io import KEY_POINT_NAMES
     from workbench.synth.capture import SyntheticCapture
-    from workbench.synth.maths import bilinear_depth
+    from workbench.conversions import bilinear_with_spread
     from workbench.synth.placement import head_frame_from_key_points
     from workbench.synth.raycast import render_view
     from workbench.synth.rig import Camera, StereoRig
@@ -115,7 +115,7 @@ def _head_turn_capture(mesh, scene, camera, turn_deg: float, key_vertices, confi
     rig = StereoRig("general", camera, Camera(camera.K, R, t, camera.image_size_px, camera.dist_coeffs))
     xyz = mesh.vertices_left_mm[kv]
     uv_l, uv_r = rig.left.project(xyz), rig.right.project(xyz)
-    vis = [np.abs(bilinear_depth(v.depth_mm, uv) - cam.to_cam(xyz)[:, 2]) < 2.0
+    vis = [np.abs(bilinear_with_spread(v.depth_mm, uv)[0] - cam.to_cam(xyz)[:, 2]) < 2.0
            for v, uv, cam in ((left, uv_l, rig.left), (right, uv_r, rig.right))]
     rng = np.random.default_rng(s_click)
     click_l = uv_l + rng.normal(0.0, click_noise_px, (5, 2))

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from workbench import io
+from workbench.conversions import rot_y
 from workbench.types import StageError
 
-from . import faces
 from .classifier import CLASS_OF_EMOTION, FER_CLASSES
 
 log = logging.getLogger("workbench")
@@ -76,11 +76,6 @@ def find_person(path: Path) -> Person:
 
 # ----------------------------------------------------------------------------- images
 
-def _rot_y(deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-
-
 def ours_images(anim_dir: Path, rdir: Path, views=VIEWS) -> dict:
     """{(class, view): RGB}: the displayed avatar of ``avatar.glb`` (the states every viewer shows:
     closed lips, mouth interior, eyes, folds) in the project's renderer (workbench.render) under its
@@ -101,7 +96,7 @@ def ours_images(anim_dir: Path, rdir: Path, views=VIEWS) -> dict:
     out = {}
     for c in CLASSES:
         for view, yaw in views.items():
-            vr = (frames[c] - centre) @ _rot_y(-yaw).T + centre
+            vr = (frames[c] - centre) @ rot_y(-yaw).T + centre
             out[(c, view)] = rendering.render_mesh(vr, avatar["faces"], uvs=avatar["uvs"], texture=avatar["texture_rgb"],
                                                    view="front", width=RENDER_PX, height=RENDER_PX,
                                                    lighting="portrait", shadow_receivers=receivers)
