@@ -163,7 +163,7 @@ def _raw(port: int, head: str, body: bytes = b"", timeout: float = 3.0) -> tuple
 
 def _save_head(server, *, origin=None, ctype="application/json", token="own", length="auto", body=b"", extra=""):
     p = server.port
-    lines = [f"POST /save HTTP/1.1", f"Host: 127.0.0.1:{p}"]
+    lines = ["POST /save HTTP/1.1", f"Host: 127.0.0.1:{p}"]
     if origin is not None:
         lines.append(f"Origin: {origin}")
     if ctype is not None:

@@ -134,6 +134,7 @@ def test_lips_and_lids_move_independently(template, library):
         d = library.action_units[code].dense(468)
         assert np.abs(d[upper, 1:]).max() == 0.0, code              # the upper inner lip does not follow the jaw down
         assert d[14, 1] < -3.5, code
+        assert (d[lower, 1] < -0.5).all(), code                    # the whole lower inner lip goes down
     d25 = library.action_units["AU25"].dense(468)
     assert d25[13, 1] > 1 and d25[14, 1] < -2.5                     # both inner lips move apart
     assert np.abs(d25[[78, 308]]).max() < 0.3                       # the corners stay

@@ -226,7 +226,7 @@ def test_dns_rebinding_and_missing_origin(server):
     c = Raw(p, _request(p, origin=None, path=f"/ws?token={server.token}"))   # a non-browser client with the token
     assert c.status == 101
     c.close()
-    c = Raw(p, _request(p, origin="own", extra=f"Origin: https://evil.example\r\n"))   # two Origin headers
+    c = Raw(p, _request(p, origin="own", extra="Origin: https://evil.example\r\n"))   # two Origin headers
     assert c.status == 400
     c = Raw(p, _request(p, origin=f"http://localhost:{p}", host=f"localhost:{p}"))
     assert c.status == 101

@@ -12,7 +12,6 @@ from __future__ import annotations
 from workbench.cli._paths import REPO
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path

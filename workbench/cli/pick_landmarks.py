@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 
 
-from workbench import io, log
+from workbench import log
 
 DEFAULT_CAPTURE = REPO / "samples" / "sample_capture" / "capture"
 

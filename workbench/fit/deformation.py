@@ -397,7 +397,6 @@ def fit_template(template: Template, points_cam: np.ndarray, cam_from_template: 
             alpha = _fit_alpha_paper(template, D[:, :, :p_shape], vidx, targets,
                                      normals if config.point_to_plane else None)
         else:  # joint / fine: shape and pose together; none: pose only
-            T_prev = T
             alpha, T = _solve_alpha_similarity(D[vidx], template.vertices_mm[vidx] + offsets[vidx], targets,
                                                normals[vidx] if config.point_to_plane else None, alpha, config, T,
                                                kp_rows, fit_alpha=config.mode != "none", lower=lower,

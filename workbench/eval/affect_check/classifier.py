@@ -77,7 +77,7 @@ def conv2d(x, kernel, bias=None, strides=(1, 1), padding="valid"):
 
 def depthwise_conv2d(x, kernel, strides=(1, 1), padding="same"):
     """Depthwise part of Keras SeparableConv2D: kernel (kh, kw, Cin, multiplier)."""
-    k, m = kernel.shape[:2], kernel.shape[3]
+    k = kernel.shape[:2]
     win = _windows(_pad(x, k, strides, padding), k, strides)
     y = np.einsum("nhwcij,ijcm->nhwcm", win, kernel, optimize=True)
     return y.reshape(*y.shape[:3], -1)                                # channel c*m + j, as TensorFlow
