@@ -182,6 +182,25 @@ class Calibration:
     def has_distortion(self) -> bool:
         return bool(np.any(self.dist_left) or np.any(self.dist_right))
 
+    def camera(self, side: str, R=None, t=None, name: str | None = None):
+        """The ``"left"`` or ``"right"`` camera as a :class:`workbench.camera.Camera` whose world
+        is the left camera's frame (mm): the left one at the identity, the right one at
+        ``R_right_from_left``, ``t_right_from_left_mm`` or at the given ``R``, ``t`` (a general
+        rig's pose comes from the stereo stage; its ``t`` in the mesh's unit)."""
+        from workbench.camera import Camera
+
+        _checks.check_choice(side, "side", ("left", "right"))
+        if side == "left":
+            return Camera(self.K_left, image_size_px=self.image_size_px, dist_coeffs=self.dist_left,
+                          name=name or "left")
+        if R is None or t is None:
+            if self.R_right_from_left is None:
+                raise ValueError(f"rig {self.rig!r} has no right-camera pose in calib.json; pass R and t "
+                                 "(X_right = R X_left + t) from the stereo stage")
+            R, t = self.R_right_from_left, self.t_right_from_left_mm
+        return Camera(self.K_right, np.asarray(R, float), np.asarray(t, float), self.image_size_px, self.dist_right,
+                      name or "right")
+
     def to_json(self) -> dict:
         d = {
             "image_size": list(self.image_size_px),

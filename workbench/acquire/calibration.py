@@ -245,6 +245,13 @@ class CameraCalibration:
         _checks.set_readonly(self, "R_cam_from_board", (v, 3, 3))
         _checks.set_readonly(self, "t_cam_from_board_mm", (v, 3))
 
+    @property
+    def camera(self):
+        """The calibrated camera as a :class:`workbench.camera.Camera` (its own frame the world)."""
+        from workbench.camera import Camera
+
+        return Camera(self.K, image_size_px=self.image_size_px, dist_coeffs=self.dist, name="calibrated camera")
+
     def to_json(self) -> dict:
         return {
             "K": self.K.tolist(), "dist": self.dist.tolist(), "distortion_model": self.distortion_model,

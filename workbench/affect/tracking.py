@@ -259,6 +259,7 @@ def pose_gradient(person: PersonModel, faces, uvs, texture, K, image_size, angle
     s = min(1.0, 640.0 / float(image_size[0]))          # a face this size is all the detector needs
     w, h = (int(round(x * s)) for x in image_size)
     K = scale_K(np.asarray(K, float), s)
+    cam = Camera(K, image_size_px=(w, h), name="turn calibration render")
     c = person.centre_mm
     th = math.radians(angle_deg)
     G = np.zeros((len(person.neutral_mm), 3, 3))
@@ -271,7 +272,7 @@ def pose_gradient(person: PersonModel, faces, uvs, texture, K, image_size, angle
                 rv[ax] = sign * th
                 R = rodrigues(rv)
                 img = render_mesh((person.neutral_mm - c) @ R.T + c, faces, uvs=uvs, texture=texture, view="camera",
-                                  camera={"K": K, "width": w, "height": h},
+                                  camera=cam,
                                   background=(0.35, 0.35, 0.35), lighting="portrait")
                 lm = det(np.ascontiguousarray(img[:, :, ::-1]))
                 if lm is None:
@@ -681,8 +682,7 @@ def default_camera(rec, capture_dir=None) -> Camera:
                               "video camera is unknown: pass --calib CALIB_JSON (image_size, K, dist)",
                               field="capture_dir")
     cal = io.read_calibration(cdir / "calib.json")
-    return Camera(np.asarray(cal.K_left), image_size_px=tuple(cal.image_size_px), dist_coeffs=np.asarray(cal.dist_left),
-                  name="reconstruction's left camera (capture calib.json)")
+    return cal.camera("left", name="reconstruction's left camera (capture calib.json)")
 
 
 def build_person(rec, config: TrackerConfig | None = None, library=None,

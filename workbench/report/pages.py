@@ -177,6 +177,7 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
     # fig 5: back-projection onto the left photo (its lens model included) + textured 3-D model
     import cv2
 
+    from workbench.camera import Camera
     from workbench.conversions import scale_K
 
     w, h = capture.calib.image_size_px
@@ -185,7 +186,7 @@ def reconstruct_report(out_dir: Path, rec, capture, params: dict, timings: dict)
     # drawn at panel size (K scaled with the pixel-centre convention; the lens model is in
     # normalised coordinates, so it stays): a 40 MP capture rendered at 40 MP took 38 s
     photo = capture.left_rgb if pw == w else cv2.resize(capture.left_rgb, (pw, ph), interpolation=cv2.INTER_AREA)
-    cam = {"K": scale_K(capture.calib.K_left, pw / w), "width": pw, "height": ph, "dist": capture.calib.dist_left}
+    cam = Camera(scale_K(capture.calib.K_left, pw / w), image_size_px=(pw, ph), dist_coeffs=capture.calib.dist_left)
     wire = rendering.render_mesh_layers(rec.vertices_cam_mm, t.faces, view="camera", camera=cam,
                                         vertex_colors=_heat(np.zeros(t.n_vertices), 1.0), wireframe=True,
                                         line_rgb=(0.24, 0.9, 1.0))

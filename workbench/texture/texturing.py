@@ -597,11 +597,18 @@ def _project_cam_f32(p_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.n
 # ----------------------------------------------------------------------------- high level
 
 
+def view_of(image_rgb, camera, mask=None) -> View:
+    """A :class:`View` of ``image_rgb`` (raw, distorted pixels) seen by a
+    :class:`workbench.camera.Camera` whose world is the left frame; ``mask`` kept only when it is
+    on the image's pixel grid."""
+    return View(image_rgb, camera.K, camera.R_cam_from_world, camera.t_cam_from_world_mm, camera.name or "left",
+                _raw_mask(mask, image_rgb), camera.dist_coeffs)
+
+
 def left_view(capture, mask=None) -> View:
     """The left camera of a :class:`workbench.io.Capture` as a :class:`View` (lens distortion
     from ``calib.dist_left``: the image stays raw)."""
-    return View(capture.left_rgb, capture.calib.K_left, name="left", mask=_raw_mask(mask, capture.left_rgb),
-                dist=capture.calib.dist_left)
+    return view_of(capture.left_rgb, capture.calib.camera("left"), mask)
 
 
 def right_view(capture, R=None, t=None, mask=None) -> View:
@@ -610,14 +617,11 @@ def right_view(capture, R=None, t=None, mask=None) -> View:
     Rigs with a known pose carry them in ``calib.json``. For general rigs pass the stereo
     stage's estimate with ``t`` scaled to the mesh unit; without it a ValueError says so.
     """
-    calib = capture.calib
-    if R is None or t is None:
-        if calib.R_right_from_left is None:
-            raise ValueError(f"{capture.path}: rig {calib.rig!r} has no right-camera pose in calib.json; "
-                             "pass R and t (X_right = R X_left + t, mesh units) from the stereo stage")
-        R, t = calib.R_right_from_left, calib.t_right_from_left_mm
-    return View(capture.right_rgb, calib.K_right, np.asarray(R, float), np.asarray(t, float), name="right",
-                mask=_raw_mask(mask, capture.right_rgb), dist=calib.dist_right)
+    try:
+        cam = capture.calib.camera("right", R, t)
+    except ValueError as exc:
+        raise ValueError(f"{capture.path}: {exc}") from None
+    return view_of(capture.right_rgb, cam, mask)
 
 
 def _raw_mask(mask, image):
