@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import _checks
+from workbench.conversions import undistort_normalized, undistort_px
 
 
 def check_image_size(image_size_px) -> tuple[int, int]:
@@ -123,20 +124,9 @@ class Camera:
         return np.stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]], 1)
 
     def normalized_rays(self, uv_px: np.ndarray) -> np.ndarray:
-        """(n, 2) raw pixels -> (n, 2) undistorted normalized coordinates (x, y): ray (x, y, 1).
-
-        Under distortion this is ``cv2.undistortPoints`` iterated to convergence (the default
-        5 iterations leave ~1e-7 px); re-projecting gives the pixel back to ~1e-12 px.
-        """
-        uv = np.asarray(uv_px, np.float64).reshape(-1, 2)
-        K = self.K
-        if not self.has_distortion:
-            y = (uv[:, 1] - K[1, 2]) / K[1, 1]
-            return np.stack([(uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0], y], 1)
-        import cv2
-
-        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, self.dist_coeffs, criteria=_UNDISTORT_CRITERIA)
-        return xy.reshape(-1, 2)
+        """(n, 2) raw pixels -> (n, 2) undistorted normalized coordinates (x, y): ray (x, y, 1)
+        (:func:`workbench.conversions.undistort_normalized`, iterated to convergence)."""
+        return undistort_normalized(uv_px, self.K, self.dist_coeffs)
 
     def rays(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """(k, 3) world-frame directions of the rays through pixels (u, v), each scaled so that
@@ -151,18 +141,13 @@ class Camera:
         return xy[:, 0:1] * R[0] + xy[:, 1:2] * R[1] + R[2]
 
     def undistort_px(self, uv_px: np.ndarray) -> np.ndarray:
-        """(n, 2) raw pixels -> (n, 2) pinhole pixels (``cv2.undistortPoints(uv, K, dist, P=K)``)."""
-        xy = self.normalized_rays(uv_px)
-        K = self.K
-        return np.stack([K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2], K[1, 1] * xy[:, 1] + K[1, 2]], 1)
+        """(n, 2) raw pixels -> (n, 2) pinhole pixels (:func:`workbench.conversions.undistort_px`)."""
+        return undistort_px(uv_px, self.K, self.dist_coeffs)
 
     def with_distortion(self, dist_coeffs) -> "Camera":
         """This camera with other lens distortion coefficients (5,)."""
         return Camera(self.K, self.R_cam_from_world, self.t_cam_from_world_mm, self.image_size_px,
                       np.asarray(dist_coeffs, np.float64), self.name)
-
-
-_UNDISTORT_CRITERIA = (3, 100, 1e-13)  # cv2.TERM_CRITERIA_COUNT | EPS, iterations, px
 
 
 def _distort(x: np.ndarray, y: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

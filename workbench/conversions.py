@@ -210,13 +210,40 @@ def sample_texture_uv(tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
             + (1 - ax) * ay * np.take(t, i + w, 0) + ax * ay * np.take(t, i + w + 1, 0))
 
 
+UNDISTORT_CRITERIA = (3, 100, 1e-13)  # cv2.TERM_CRITERIA_COUNT | EPS: iterations, normalised units
+
+
+def undistort_normalized(points_px, K, dist) -> np.ndarray:
+    """(n, 2) raw pixels -> (n, 2) undistorted normalized coordinates (x, y): the ray (x, y, 1).
+
+    ``cv2.undistortPoints`` iterated to convergence (its default 5 iterations leave up to
+    ~1e-3 px near the corners of a strongly distorted image); re-projecting gives the pixel back
+    to ~1e-12 px. Without distortion (``dist`` None or all zero) the closed form ``K^-1``.
+    """
+    uv = np.asarray(points_px, np.float64).reshape(-1, 2)
+    K = np.asarray(K, np.float64)
+    if dist is None or not np.any(np.asarray(dist)):
+        y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        return np.stack([(uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0], y], 1)
+    import cv2
+
+    xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, np.asarray(dist, np.float64), criteria=UNDISTORT_CRITERIA)
+    return xy.reshape(-1, 2)
+
+
 def undistort_px(points_px, K, dist) -> np.ndarray:
-    """(n, 2) pixels without lens distortion, in the same camera (``cv2.undistortPoints`` with
-    ``P = K``); a copy of the input when ``dist`` is None or all zero."""
+    """(n, 2) pixels without lens distortion, in the same camera (:func:`undistort_normalized`
+    mapped back through ``K``); a copy of the input when ``dist`` is None or all zero.
+
+    Examples
+    --------
+    >>> K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    >>> undistort_px(np.array([[600.0, 400.0]]), K, None).tolist()
+    [[600.0, 400.0]]
+    """
     pts = np.asarray(points_px, np.float64)
     if dist is None or not np.any(np.asarray(dist)):
         return pts.copy()
-    import cv2
-
-    return cv2.undistortPoints(pts.reshape(-1, 1, 2), np.asarray(K, float), np.asarray(dist, float),
-                               P=np.asarray(K, float)).reshape(-1, 2)
+    K = np.asarray(K, np.float64)
+    xy = undistort_normalized(pts, K, dist)
+    return np.stack([K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2], K[1, 1] * xy[:, 1] + K[1, 2]], 1)

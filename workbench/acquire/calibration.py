@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import _checks
+from workbench.conversions import undistort_normalized
 from workbench.types import StageError
 
 BOARD_KINDS = ("chessboard", "charuco")
@@ -460,9 +461,9 @@ def board_coverage(detections: list[BoardDetection], K: np.ndarray, dist: np.nda
         hull = cv2.convexHull((d.corners_px / 4).astype(np.float32)).astype(np.int32)
         cv2.fillConvexPoly(mask, hull, 1)
     all_px = np.vstack([d.corners_px for d in detections])
-    r_seen = np.linalg.norm(_undistort_px(all_px, K, dist), axis=1).max()
+    r_seen = np.linalg.norm(undistort_normalized(all_px, K, dist), axis=1).max()
     img_corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
-    r_img = np.linalg.norm(_undistort_px(img_corners, K, dist), axis=1).max()
+    r_img = np.linalg.norm(undistort_normalized(img_corners, K, dist), axis=1).max()
     return {"area": round(float(mask.mean()), 4), "radial": round(float(r_seen / r_img), 4)}
 
 
@@ -712,16 +713,6 @@ def calibrate_rig(left: list[BoardDetection | None], right: list[BoardDetection 
 # ----------------------------------------------------------------------------- distortion field
 
 
-def _undistort_px(px: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """(n, 2) raw pixels -> (n, 2) normalised undistorted coordinates (x/z, y/z), iterated to 1e-12."""
-    import cv2
-
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    pts = np.asarray(px, np.float64).reshape(-1, 1, 2)
-    return cv2.undistortPoints(pts, np.asarray(K, np.float64), np.asarray(dist, np.float64), None, None, None,
-                               crit).reshape(-1, 2)
-
-
 def distortion_field(K: np.ndarray, dist: np.ndarray, image_size: tuple[int, int],
                      step_px: float = 10.0) -> DistortionField:
     """Displacement the lens model adds at raw pixels over the whole image (border included).
@@ -744,7 +735,7 @@ def distortion_field(K: np.ndarray, dist: np.ndarray, image_size: tuple[int, int
     v = np.linspace(0, h - 1, int(math.ceil((h - 1) / step_px)) + 1)
     uu, vv = np.meshgrid(u, v)
     px = np.stack([uu.ravel(), vv.ravel()], -1)
-    xy = _undistort_px(px, K, dist)
+    xy = undistort_normalized(px, K, dist)
     ideal = xy @ K[:2, :2].T + K[:2, 2]
     return DistortionField(u, v, (px - ideal).reshape(len(v), len(u), 2))
 
