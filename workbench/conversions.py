@@ -216,9 +216,9 @@ UNDISTORT_CRITERIA = (3, 100, 1e-13)  # cv2.TERM_CRITERIA_COUNT | EPS: iteration
 def undistort_normalized(points_px, K, dist) -> np.ndarray:
     """(n, 2) raw pixels -> (n, 2) undistorted normalized coordinates (x, y): the ray (x, y, 1).
 
-    ``cv2.undistortPoints`` iterated to convergence (its default 5 iterations leave up to
-    ~1e-3 px near the corners of a strongly distorted image); re-projecting gives the pixel back
-    to ~1e-12 px. Without distortion (``dist`` None or all zero) the closed form ``K^-1``.
+    ``cv2.undistortPoints`` iterated to convergence (its default 5 iterations leave, at the
+    corners of a 640x480 image, 5e-7 px with k1 = -0.12, 2e-4 px with k1 = -0.3, 1e-3 px with
+    k1 = -0.4); re-projecting gives the pixel back to ~1e-12 px. Without distortion (``dist`` None or all zero) the closed form ``K^-1``.
     """
     uv = np.asarray(points_px, np.float64).reshape(-1, 2)
     K = np.asarray(K, np.float64)
