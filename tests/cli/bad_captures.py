@@ -324,7 +324,9 @@ BOARD_IDS = [f"{i:02d}" for i in range(5)]
 def make_board_folder(root: Path) -> Path:
     """The valid board folder every calibrate case starts from (rendered, not committed)."""
     from workbench.acquire import calibration as cal
+    from workbench.camera import Camera
     from workbench.synth import board_synth as bs
+    from workbench.synth.rig import StereoRig
 
     rig = bs.toed_in_rig()
 
@@ -332,9 +334,9 @@ def make_board_folder(root: Path) -> Path:
         K = c.K.copy()
         K[:2] /= 2
         K[:2, 2] = (c.K[:2, 2] + 0.5) / 2 - 0.5
-        return bs.board_camera(K, c.dist_coeffs, (320, 240))
+        return Camera(K, c.R_cam_from_world, c.t_cam_from_world_mm, (320, 240), c.dist_coeffs)
 
-    rig = bs.SyntheticRig(half(rig.left), half(rig.right), rig.R_right_from_left, rig.t_right_from_left_mm)
+    rig = StereoRig("calibrated", half(rig.left), half(rig.right))
     views = bs.render_rig_views(rig, cal.BoardSpec((9, 6), 25.0), len(BOARD_IDS), supersample=1, seed=0)
     root.mkdir(parents=True)
     for i, l, r in zip(BOARD_IDS, views.left, views.right):

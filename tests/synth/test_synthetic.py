@@ -73,7 +73,7 @@ def test_place_template_rejects_bad_alpha(template):
 def test_general_rig_geometry():
     c = np.array([0.0, 0.0, 650.0])
     rig = sy.make_general_rig(c, yaw_deg=15.0)
-    R = rig.R
+    R = rig.R_right_from_left
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
     assert np.degrees(np.arccos(R[0, 0])) == pytest.approx(15.0)
     # the face centre projects to (nearly) the same pixel in both views: the right camera looks at it

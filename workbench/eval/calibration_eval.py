@@ -35,7 +35,7 @@ TARGETS = {"focal_pct": 0.5, "pp_px": 3.0, "field_p95_px": 0.5, "field_max_px": 
 
 
 def errors(stereo, rig) -> dict:
-    """Errors of a StereoCalibration against a SyntheticRig, worst of the two cameras."""
+    """Errors of a StereoCalibration against the true rig (a synth.rig.StereoRig), worst of the two cameras."""
     from workbench.acquire import calibration as cal
 
     out = {"focal_pct": 0.0, "pp_px": 0.0, "field_p95_px": 0.0, "field_max_px": 0.0}

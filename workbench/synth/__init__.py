@@ -17,7 +17,6 @@ _EXPORTS = {
     # board_synth
     "BoardViews": "board_synth",
     "board_camera": "board_synth",
-    "SyntheticRig": "board_synth",
     "board_texture": "board_synth",
     "random_board_poses": "board_synth",
     "render_board": "board_synth",

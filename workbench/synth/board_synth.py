@@ -32,6 +32,7 @@ from workbench import _checks
 from workbench.camera import Camera
 from workbench.conversions import rodrigues
 from workbench.synth.raycast import supersample_centres
+from workbench.synth.rig import StereoRig
 
 _ALBEDO_DARK, _ALBEDO_LIGHT, _ALBEDO_SURROUND = 0.08, 0.88, 0.35
 _TEXELS_PER_MM = 8.0          # a 25 mm square is 200 texels: far finer than a supersample here
@@ -293,25 +294,7 @@ def random_board_poses(
     return poses
 
 
-@dataclass(frozen=True, eq=False)
-class SyntheticRig:
-    """Two synthetic cameras with ``X_right = R X_left + t`` (mm)."""
-
-    left: Camera
-    right: Camera
-    R_right_from_left: np.ndarray
-    t_right_from_left_mm: np.ndarray
-
-    def __post_init__(self):
-        _checks.set_readonly(self, "R_right_from_left", (3, 3))
-        _checks.set_readonly(self, "t_right_from_left_mm", (3,))
-
-    @property
-    def baseline_mm(self) -> float:
-        return float(np.linalg.norm(self.t_right_from_left_mm))
-
-
-def toed_in_rig(k3: float = 0.0) -> SyntheticRig:
+def toed_in_rig(k3: float = 0.0) -> StereoRig:
     """A 640 x 480 rig like the shared ``calib_dev`` one: f ~ 990 px, ~96 mm baseline, 3.9° toe-in.
 
     ``k3`` sets both lenses' sixth-order radial term (0 as in calib_dev) to test a lens the default
@@ -325,7 +308,7 @@ def toed_in_rig(k3: float = 0.0) -> SyntheticRig:
     d_r = np.array([-0.104, 0.027, 0.0004, -0.0006, k3])
     R = cv2.Rodrigues(np.array([0.003, -0.068, -0.002]))[0]
     t = np.array([-96.3, -1.2, 3.1])
-    return SyntheticRig(board_camera(K_l, d_l, (640, 480)), board_camera(K_r, d_r, (640, 480)), R, t)
+    return StereoRig("calibrated", board_camera(K_l, d_l, (640, 480)), Camera(K_r, R, t, (640, 480), d_r))
 
 
 @dataclass(frozen=True, eq=False)
@@ -338,14 +321,14 @@ class BoardViews:
     t_left_from_board_mm: np.ndarray   # (v, 3)
 
 
-def render_rig_views(rig: SyntheticRig, board, n_views: int, *, coverage: float = 0.9, noise_sigma: float = 1.5,
+def render_rig_views(rig: StereoRig, board, n_views: int, *, coverage: float = 0.9, noise_sigma: float = 1.5,
                      blur_sigma_px: float = 0.0, max_tilt_deg: float = 40.0, supersample: int = 3,
                      stereo: bool = True, seed: int = 0) -> BoardViews:
     """Render ``n_views`` board poses seen by both cameras of ``rig`` (only the left if not ``stereo``)."""
     rng = np.random.default_rng(seed)
     cams = [(rig.left, np.eye(3), np.zeros(3))]
     if stereo:
-        cams.append((rig.right, rig.R_right_from_left, rig.t_right_from_left_mm))
+        cams.append((rig.right, rig.R_right_from_left, rig.t_right_from_left_mm))   # render_board reads K, dist
     poses = random_board_poses(cams, board, n_views, coverage=coverage, max_tilt_deg=max_tilt_deg, rng=rng)
     kw = dict(supersample=supersample, noise_sigma=noise_sigma, blur_sigma_px=blur_sigma_px, rng=rng)
     left = [render_board(rig.left, board, R, t, **kw) for R, t in poses]

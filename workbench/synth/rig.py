@@ -48,11 +48,13 @@ class StereoRig:
                                  f"R={R.tolist()}, t={t.tolist()}")
 
     @property
-    def R(self) -> np.ndarray:
+    def R_right_from_left(self) -> np.ndarray:
+        """(3, 3): ``X_right = R X_left + t`` (the right camera's pose in the left frame)."""
         return self.right.R_cam_from_world
 
     @property
-    def t_mm(self) -> np.ndarray:
+    def t_right_from_left_mm(self) -> np.ndarray:
+        """(3,) mm."""
         return self.right.t_cam_from_world_mm
 
     @property
@@ -62,7 +64,7 @@ class StereoRig:
     @property
     def F(self) -> np.ndarray:
         """(3, 3) fundamental matrix, ``x_r^T F x_l = 0``, unit Frobenius norm."""
-        F = np.linalg.inv(self.right.K).T @ skew(self.t_mm) @ self.R @ np.linalg.inv(self.left.K)
+        F = np.linalg.inv(self.right.K).T @ skew(self.t_right_from_left_mm) @ self.R_right_from_left @ np.linalg.inv(self.left.K)
         return F / np.linalg.norm(F)
 
     def calibration(self) -> Calibration:
@@ -70,7 +72,7 @@ class StereoRig:
         dl, dr = self.left.dist_coeffs, self.right.dist_coeffs
         if self.rig in ("parallel", "calibrated"):
             return Calibration(self.left.image_size_px, self.left.K, self.right.K, dl, dr, self.rig,
-                               self.R, self.t_mm, self.baseline_mm)
+                               self.R_right_from_left, self.t_right_from_left_mm, self.baseline_mm)
         return Calibration(self.left.image_size_px, self.left.K, self.right.K, dl, dr, "general")
 
     def with_distortion(self, dist_left, dist_right) -> "StereoRig":
@@ -83,8 +85,8 @@ class StereoRig:
     def extrinsics_json(self) -> dict:
         """The ``gt/extrinsics.json`` document."""
         return {
-            "R": self.R.tolist(),
-            "t": self.t_mm.tolist(),
+            "R": self.R_right_from_left.tolist(),
+            "t": self.t_right_from_left_mm.tolist(),
             "baseline_mm": self.baseline_mm,
             "right_camera_centre_in_left_frame": self.right.centre_world_mm.tolist(),
             "P_left": self.left.P.tolist(),

@@ -38,15 +38,11 @@ PIVOT_BEHIND_NOSE_MM = 95.0  # head yaw turns about the neck, roughly this far b
 
 
 def _cameras():
-    """(left, right, R, t) of the example rig: the toed-in ``calib_dev``-like rig of board_synth."""
+    """(rig, left, right) of the example rig: the toed-in ``calib_dev``-like rig of board_synth."""
     from workbench.synth.board_synth import toed_in_rig
-    from workbench.synth.rig import Camera
 
     r = toed_in_rig()
-    size = r.left.image_size_px
-    left = Camera(r.left.K, image_size_px=size, dist_coeffs=r.left.dist_coeffs)
-    right = Camera(r.right.K, r.R_right_from_left, r.t_right_from_left_mm, size, r.right.dist_coeffs)
-    return r, left, right
+    return r, r.left, r.right
 
 
 def _moved(mesh, R: np.ndarray, t: np.ndarray):
@@ -127,7 +123,7 @@ def _head_turn_capture(mesh, scene, camera, turn_deg: float, key_vertices, confi
 
 def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, turn_deg: float = 15.0) -> list[Path]:
     """Write the three example folders under ``out_dir``; returns their paths."""
-    from workbench.synth.board_synth import SyntheticRig, render_rig_views
+    from workbench.synth.board_synth import render_rig_views
     from workbench.acquire.calibration import BoardSpec
     from workbench.synth.capture import render_capture
     from workbench.synth.raycast import RenderConfig
@@ -144,7 +140,6 @@ def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, t
     key = load_template("full").key_points
     config = RenderConfig(supersampling=3)
     brig, cam_l, cam_r = _cameras()
-    one_camera = SyntheticRig(brig.left, brig.left, np.eye(3), np.array([-1.0, 0.0, 0.0]))
     paths = []
 
     # (a) a stereo rig: two cameras, any known pose (calibrated by stereoCalibrate)
@@ -162,7 +157,7 @@ def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, t
     mesh, scene, meta = _subject(seed, 0.5 * slide_mm)
     slid = Camera(cam_l.K, np.eye(3), np.array([-float(slide_mm), 0.0, 0.0]), cam_l.image_size_px, cam_l.dist_coeffs)
     cap = render_capture(mesh, StereoRig("parallel", cam_l, slid), key, scene, config, seed + 3)
-    boards = render_rig_views(one_camera, board, views, stereo=False, seed=seed + 4)
+    boards = render_rig_views(brig, board, views, stereo=False, seed=seed + 4)
     _write(out, cap, meta, {"set_up": f"b: one camera slid {slide_mm:g} mm along its x axis",
                             "slide_mm": float(slide_mm), "paper": "Mallick & Trivedi §2.1, one camera translated"},
            boards, "one camera: R = I, t = (-slide, 0, 0), both K and distortion equal")
@@ -172,7 +167,7 @@ def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, t
     out = out_dir / SETUPS[2]
     mesh, scene, meta = _subject(seed, 0.0)
     cap, pivot = _head_turn_capture(mesh, scene, cam_l, turn_deg, key, config, seed + 5)
-    boards = render_rig_views(one_camera, board, views, stereo=False, seed=seed + 6)
+    boards = render_rig_views(brig, board, views, stereo=False, seed=seed + 6)
     _write(out, cap, meta, {"set_up": f"c: one fixed camera, the head turned {turn_deg:g} deg",
                             "turn_deg": float(turn_deg), "pivot_left_mm": pivot.round(4).tolist(),
                             "pivot_behind_nose_mm": PIVOT_BEHIND_NOSE_MM,
