@@ -22,7 +22,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "workbench"
-LAYERS = {"": 0, "cache": 0, "_checks": 0, "_lazy": 0, "types": 0, "conversions": 0, "camera": 0, "geometry": 0, "io": 0, "meshio": 0, "template": 0, "__main__": 12,
+LAYERS = {"": 0, "cache": 0, "_checks": 0, "_lazy": 0, "types": 0, "conversions": 0, "camera": 0, "geometry": 0, "mesh": 0, "io": 0, "meshio": 0, "template": 0, "__main__": 12,
           "surface": 1, "render": 2, "stereo": 3, "acquire": 4, "fit": 5, "texture": 6, "affect": 7,
           "telepresence": 8, "report": 8, "pipeline": 9, "synth": 9, "eval": 10, "api": 11, "cli": 12}
 

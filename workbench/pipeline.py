@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from workbench.geometry import boundary_vertices
 
 from workbench import log
 from workbench.geometry import Similarity
@@ -87,7 +86,7 @@ def build_config(matcher: str = "relaxation", fit: str = "fine", template: str =
 
 def _outline(template: Template) -> np.ndarray:
     """Boundary vertices of the template (its face oval)."""
-    return boundary_vertices(template.faces)
+    return template.topology.boundary_vertices
 
 
 def _has_landmarks(capture_dir: Path) -> bool:

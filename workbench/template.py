@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from workbench import _checks
+from workbench.mesh import Mesh, Topology
 
 MESHES_DIR = Path(__file__).resolve().parent / "meshes"  # package data: workbench/meshes/
 TEMPLATE_VARIANTS = ("full", "paper")
@@ -78,6 +79,16 @@ class Template:
     @property
     def n_vertices(self) -> int:
         return len(self.vertices_mm)
+
+    @cached_property
+    def topology(self):
+        """The faces' :class:`workbench.mesh.Topology` (edges, boundary, adjacency), built once."""
+        return Topology(self.faces, self.n_vertices)
+
+    @property
+    def mesh(self):
+        """The rest shape as a :class:`workbench.mesh.Mesh` sharing :attr:`topology`."""
+        return Mesh(self.vertices_mm, self.topology)
 
     @property
     def parameter_names(self) -> tuple[str, ...]:

@@ -45,7 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.geometry import edges_with_counts, face_normals, interior_edge_face_pairs
+from workbench.geometry import edges_with_counts
+from workbench.mesh import Mesh
 
 from workbench import _checks
 
@@ -66,12 +67,12 @@ class SurfaceDistance:
     max_b_to_a: float
 
 
-def mesh_quality(vertices, faces) -> dict:
+def mesh_quality(vertices, faces=None) -> dict:
     """Summarise the quality of a triangle mesh as a dict of plain numbers (counts as int).
 
     Parameters
     ----------
-    vertices : (n, 3) float
+    vertices : (n, 3) float, or a workbench.mesh.Mesh (then ``faces`` None)
         Positions, any unit.
     faces : (m, 3) int
         0-based triangles.
@@ -100,14 +101,15 @@ def mesh_quality(vertices, faces) -> dict:
     >>> round(q["aspect_max"], 6), round(q["dihedral_mean_deg"], 4)
     (1.0, 109.4712)
     """
-    vertices, faces = _checks.triangle_mesh(vertices, faces)
+    mesh = Mesh.of(vertices, faces)                               # validated once; edges shared below
+    vertices, faces = mesh.vertices, mesh.faces
     ms = _meshset(vertices, faces)
     aspect = _aspect_from(ms)
     topology = ms.get_topological_measures()
-    dihedral = dihedral_angles_deg(vertices, faces)
-    curvature = mean_curvature(vertices, faces)
+    dihedral = dihedral_angles_deg(mesh)
+    curvature = mean_curvature(mesh)
     interior = ~np.isnan(curvature)
-    edges, _ = edges_with_counts(faces)
+    edges = mesh.edges
     both = interior[edges[:, 0]] & interior[edges[:, 1]]
     edge_diff = np.abs(curvature[edges[both, 0]] - curvature[edges[both, 1]])
     return {
@@ -171,12 +173,12 @@ def compare(before, after) -> dict:
     return out
 
 
-def aspect_ratios(vertices, faces) -> np.ndarray:
+def aspect_ratios(vertices, faces=None) -> np.ndarray:
     """Circumradius over twice the inradius of each triangle.
 
     Parameters
     ----------
-    vertices : (n, 3) float
+    vertices : (n, 3) float, or a workbench.mesh.Mesh (then ``faces`` None)
     faces : (m, 3) int
 
     Returns
@@ -193,16 +195,16 @@ def aspect_ratios(vertices, faces) -> np.ndarray:
     >>> round(float(aspect_ratios(v, np.array([[0, 1, 2]]))[0]), 6)
     1.207107
     """
-    vertices, faces = _checks.triangle_mesh(vertices, faces)
-    return _aspect_from(_meshset(vertices, faces))
+    mesh = Mesh.of(vertices, faces)
+    return _aspect_from(_meshset(mesh.vertices, mesh.faces))
 
 
-def dihedral_angles_deg(vertices, faces) -> np.ndarray:
+def dihedral_angles_deg(vertices, faces=None) -> np.ndarray:
     """Angle between the normals of the two faces at each interior edge, in degrees.
 
     Parameters
     ----------
-    vertices : (n, 3) float
+    vertices : (n, 3) float, or a workbench.mesh.Mesh (then ``faces`` None)
     faces : (m, 3) int
         Consistently oriented triangles.
 
@@ -219,20 +221,20 @@ def dihedral_angles_deg(vertices, faces) -> np.ndarray:
     >>> dihedral_angles_deg(v, np.array([[0, 1, 2], [1, 3, 2]])).tolist()
     [0.0]
     """
-    vertices, faces = _checks.triangle_mesh(vertices, faces)
-    normals = face_normals(vertices, faces, degenerate=np.nan)                        # (m, 3), NaN if degenerate
-    pairs = interior_edge_face_pairs(faces)                        # (k, 2) face indices
+    mesh = Mesh.of(vertices, faces)
+    normals = mesh.face_normals                                    # (m, 3), NaN if degenerate
+    pairs = mesh.interior_edge_face_pairs                          # (k, 2) face indices
     cosang = np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]])
     cosang = cosang[np.isfinite(cosang)]
     return np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
 
 
-def mean_curvature(vertices, faces) -> np.ndarray:
+def mean_curvature(vertices, faces=None) -> np.ndarray:
     """Discrete mean curvature ``|L x| / 2`` per vertex (cotangent Laplacian).
 
     Parameters
     ----------
-    vertices : (n, 3) float
+    vertices : (n, 3) float, or a workbench.mesh.Mesh (then ``faces`` None)
     faces : (m, 3) int
 
     Returns
@@ -260,7 +262,8 @@ def mean_curvature(vertices, faces) -> np.ndarray:
     """
     import scipy.sparse as sp
 
-    vertices, faces = _checks.triangle_mesh(vertices, faces)
+    mesh = Mesh.of(vertices, faces)
+    vertices, faces = mesh.vertices, mesh.faces
     n = len(vertices)
     tri = vertices[faces]                                           # (m, 3, 3)
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -285,7 +288,7 @@ def mean_curvature(vertices, faces) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         lx = (lap @ vertices) / vertex_area[:, None]                # (n, 3) = 2 H n
     curvature = 0.5 * np.linalg.norm(lx, axis=1)
-    edges, counts = edges_with_counts(faces)
+    edges, counts = mesh.edges, mesh.edge_counts
     on_boundary = np.zeros(n, dtype=bool)
     on_boundary[edges[counts != 2].ravel()] = True
     curvature[on_boundary | ~(vertex_area > 0)] = np.nan
