@@ -34,7 +34,7 @@ class Topology:
     """The faces of a mesh of ``n_vertices`` vertices and what follows from them alone."""
 
     def __init__(self, faces, n_vertices: int):
-        _, f = _checks.triangle_mesh(np.empty((int(n_vertices), 3)), faces)   # the faces' rules
+        _, f = _checks.triangle_mesh(np.zeros((int(n_vertices), 3)), faces)   # the faces' rules
         f = np.array(f, np.int64)                    # our own copy: callers keep theirs
         f.setflags(write=False)
         self.faces = f
