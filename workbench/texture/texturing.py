@@ -327,6 +327,9 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     # winding reversed (normals into the head) when the median cosine over the unoccluded texels
     # of all views is negative: decided from counts, without gathering and sorting them
     flipped = _median_below_zero([(c, u) for _, _, _, c, _, u in per_view])
+    # freed as soon as they are done with, here and below: the bake's heap peak is what a fresh
+    # process faults in (docs/PERFORMANCE.md)
+    del X, nrm, scene
 
     k = len(chart_idx)
     wsum = np.zeros(k, np.float32)                                 # per chart texel
@@ -334,7 +337,8 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     weights, stats = {}, {"size_px": S, "size_source": "config" if config.size_px is not None else "auto",
                           "chart_texels": int(k), "normals_flipped": flipped}
     first = True
-    for view, image, px, cos, inside, unoccluded in per_view:
+    while per_view:
+        view, image, px, cos, inside, unoccluded = per_view.pop(0)
         c = -cos if flipped else cos
         ok = unoccluded & (c > config.min_cos)
         idx = np.flatnonzero(ok)
@@ -360,13 +364,17 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         raise StageError("texturing", f"no texel of the {k} on the mesh is visible in any of "
                          f"{len(views)} views (mesh behind the cameras or outside the images?)")
     colour = acc[seen_k] / wsum[seen_k, None]                      # (q, 3) the seen texels
+    del acc, wsum
     seen_idx = chart_idx[seen_k]
     if config.fill == "pushpull":
         # colour * weight and weight per texel, as push_pull.push_pull_fill would build them
         cw = np.zeros((S * S, 4), np.float32)
         cw[seen_idx, :3] = colour
         cw[seen_idx, 3] = 1.0
-        texture = _to_uint8(pull_push(cw.reshape(S, S, 4), 3))
+        filled = pull_push(cw.reshape(S, S, 4), 3)
+        del cw
+        texture = _to_uint8(filled)
+        del filled
     else:
         texture = np.zeros((S, S, 3), np.uint8)
     texture.reshape(-1, 3)[seen_idx] = _to_uint8(colour)           # known texels as they are
