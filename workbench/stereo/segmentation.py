@@ -218,6 +218,23 @@ def _biggest_blob(skin: np.ndarray, open_radius_px: int, dark: np.ndarray | None
     return blob | hole
 
 
+def _skin_not_background(r, g, used: SkinModel, d_skin: np.ndarray, far: np.ndarray, config) -> np.ndarray:
+    """(h, w) bool: within ``config.adapt_mahalanobis_max`` of the adapted skin model ``used``
+    (``d_skin`` its squared Mahalanobis distance per pixel) and, when at least 10 pixels lie
+    ``far`` (uint8 mask) from the face, more likely skin than the Gaussian of those background
+    pixels (log-likelihood ratio > 0)."""
+    import cv2
+
+    skin = d_skin <= config.adapt_mahalanobis_max ** 2
+    if cv2.countNonZero(far) >= 10:
+        bg_mean, bg_cov, _ = _masked_gaussian(r, g, far)
+        bg = SkinModel(bg_mean, bg_cov)
+        llr = (0.5 * _mahalanobis2(r, g, bg) - 0.5 * d_skin
+               + 0.5 * np.log(np.linalg.det(bg.cov_rg) / np.linalg.det(used.cov_rg)))
+        skin &= llr > 0
+    return skin
+
+
 def _masked_gaussian(r: np.ndarray, g: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Mean (2,), sample covariance (2, 2) and count of (r, g) over ``mask`` ((h, w) uint8).
 
@@ -298,16 +315,10 @@ def _segment_guided(rgb, r, g, brightness, landmarks_px, region, core, config, m
                          f"view, and are the landmarks.json points on this image's face?")
     mean, cov, n_sel = _robust_gaussian(r, g, seed)
     used = SkinModel(mean, cov, source=f"adapted on the face oval ({n_sel} px) from: {model.source}")
-    d_skin = _mahalanobis2(r, g, used)
-    skin = d_skin <= config.adapt_mahalanobis_max ** 2
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * config.background_gap_px + 1,) * 2)
     far = (cv2.dilate(region.view(np.uint8), k) == 0).view(np.uint8)
-    if cv2.countNonZero(far) >= 10:
-        bg_mean, bg_cov, _ = _masked_gaussian(r, g, far)
-        bg = SkinModel(bg_mean, bg_cov)
-        llr = (0.5 * _mahalanobis2(r, g, bg) - 0.5 * d_skin
-               + 0.5 * np.log(np.linalg.det(bg.cov_rg) / np.linalg.det(used.cov_rg)))
-        skin &= llr > 0
+    d_skin = _mahalanobis2(r, g, used)
+    skin = _skin_not_background(r, g, used, d_skin, far, config)
     skin &= region
     # hair has the chromaticity of skin but far less light (skin in shadow keeps ~45 %)
     seed_bright = _masked_median(brightness, seed & (d_skin <= 2.5 ** 2))
@@ -425,14 +436,7 @@ def segment_skin(rgb: np.ndarray, config: SegmentationConfig | None = None,
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * config.background_gap_px + 1,) * 2)
         far = (cv2.dilate(blob.view(np.uint8), k) == 0).view(np.uint8)
         used = SkinModel(mean, cov, source=f"adapted on the first blob ({n_sel} px) from: {model.source}")
-        d_skin = _mahalanobis2(r, g, used)
-        skin1 = d_skin <= config.adapt_mahalanobis_max ** 2
-        if cv2.countNonZero(far) >= 10:
-            bg_mean, bg_cov, _ = _masked_gaussian(r, g, far)
-            bg_model = SkinModel(bg_mean, bg_cov)
-            llr = (0.5 * _mahalanobis2(r, g, bg_model) - 0.5 * d_skin
-                   + 0.5 * np.log(np.linalg.det(bg_model.cov_rg) / np.linalg.det(used.cov_rg)))
-            skin1 &= llr > 0
+        skin1 = _skin_not_background(r, g, used, _mahalanobis2(r, g, used), far, config)
         dark = None
         if skin1.any():
             dark = brightness < config.dark_hole_fraction * _masked_median(brightness, skin1)
