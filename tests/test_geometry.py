@@ -62,7 +62,7 @@ def test_open3d_round_trip_and_rejects(template):
     assert np.array_equal(p, v[:5]) and (c == 255).all()
     with pytest.raises(ValueError, match=r"vertices must have shape \(n, 3\)"):
         g.as_arrays((v[:, :2], f))
-    with pytest.raises(ValueError, match="faces must index"):
+    with pytest.raises(ValueError, match=r"faces indices must lie in \[0, 3\)"):
         g.as_arrays((v[:3], f))
     with pytest.raises(TypeError, match="TriangleMesh or a"):
         g.as_arrays(v)

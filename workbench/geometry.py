@@ -212,16 +212,8 @@ def as_arrays(mesh, faces=None) -> tuple[np.ndarray, np.ndarray]:
         else:
             raise TypeError(f"mesh must be an open3d.geometry.TriangleMesh or a (vertices, faces) pair; "
                             f"got {type(mesh).__name__}")
-    v = np.array(mesh, dtype=np.float64)  # a copy: Open3D wants writeable arrays, callers keep theirs
-    f = np.array(faces)
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (n, 3); got {v.shape}")
-    if f.ndim != 2 or f.shape[1] != 3 or (f.size and not np.issubdtype(f.dtype, np.integer)):
-        raise ValueError(f"faces must be an (m, 3) integer array; got {f.shape} {f.dtype}")
-    f = f.astype(np.int64)
-    if f.size and (f.min() < 0 or f.max() >= len(v)):
-        raise ValueError(f"faces must index [0, {len(v)}); got range [{f.min()}, {f.max()}]")
-    return v, f
+    v, f = _checks.triangle_mesh(mesh, faces)                     # the one mesh rule
+    return np.array(v), np.array(f)       # copies: Open3D wants writeable arrays, callers keep theirs
 
 
 def to_open3d(vertices, faces=None, *, vertex_normals_: np.ndarray | None = None, uvs: np.ndarray | None = None,
