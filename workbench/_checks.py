@@ -30,20 +30,29 @@ def check_choice(value: str, name: str, choices) -> str:
     return value
 
 
+def face_indices(faces, n_vertices: int, faces_name: str = "faces", vertices_name: str = "vertices",
+                 allow_empty: bool = False) -> np.ndarray:
+    """Validate (m, 3) integer triangle corners indexing ``n_vertices`` points (m >= 1 unless
+    ``allow_empty``); returns them read-only int64, or a ValueError naming the argument."""
+    raw = np.asarray(faces)
+    if raw.size and not np.issubdtype(raw.dtype, np.integer):
+        raise ValueError(f"{faces_name} must hold integer vertex indices; got dtype {raw.dtype}")
+    f = as_array(raw, faces_name, (-1, 3), dtype=np.int64)
+    if len(f) == 0:
+        if allow_empty:
+            return f
+        raise ValueError(f"{faces_name} must hold at least one triangle; got shape (0, 3)")
+    lo, hi = int(f.min()), int(f.max())
+    if lo < 0 or hi >= n_vertices:
+        raise ValueError(f"{faces_name} indices must lie in [0, {n_vertices}); got range [{lo}, {hi}] "
+                         f"({vertices_name} has {n_vertices} rows)")
+    return f
+
+
 def triangle_mesh(vertices, faces, vertices_name: str = "vertices", faces_name: str = "faces"):
     """Validate a triangle mesh: (n, 3) float vertices, (m >= 1, 3) integer faces indexing them.
 
     Returns read-only (vertices float64, faces int64); ValueError naming the argument otherwise.
     """
     vertices = as_array(vertices, vertices_name, (-1, 3))
-    raw = np.asarray(faces)
-    if raw.size and not np.issubdtype(raw.dtype, np.integer):
-        raise ValueError(f"{faces_name} must hold integer vertex indices; got dtype {raw.dtype}")
-    faces = as_array(raw, faces_name, (-1, 3), dtype=np.int64)
-    if len(faces) == 0:
-        raise ValueError(f"{faces_name} must hold at least one triangle; got shape (0, 3)")
-    lo, hi = int(faces.min()), int(faces.max())
-    if lo < 0 or hi >= len(vertices):
-        raise ValueError(f"{faces_name} indices must lie in [0, {len(vertices)}); got range [{lo}, {hi}] "
-                         f"({vertices_name} has {len(vertices)} rows)")
-    return vertices, faces
+    return vertices, face_indices(faces, len(vertices), faces_name, vertices_name)

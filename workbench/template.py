@@ -69,12 +69,10 @@ class Template:
     def __post_init__(self):
         n = len(self.vertices_mm)
         _checks.set_readonly(self, "vertices_mm", (-1, 3))
-        _checks.set_readonly(self, "faces", (-1, 3), np.int64)
+        object.__setattr__(self, "faces", _checks.face_indices(self.faces, n, vertices_name="vertices_mm"))
         _checks.set_readonly(self, "uvs", (n, 2))
         _checks.set_readonly(self, "labels", (n,), np.int64)
         _checks.set_readonly(self, "full_index", (n,), np.int64)
-        if self.faces.min() < 0 or self.faces.max() >= n:
-            raise ValueError(f"faces index outside [0, {n}); got range [{self.faces.min()}, {self.faces.max()}]")
 
     @property
     def n_vertices(self) -> int:

@@ -40,10 +40,7 @@ def _check_pair(source_neutral, source_target, target_neutral, faces):
     s0 = _checks.as_array(source_neutral, "source_neutral", (-1, 3))
     s1 = _checks.as_array(source_target, "source_target", (len(s0), 3))
     t0 = _checks.as_array(target_neutral, "target_neutral", (len(s0), 3))
-    f = _checks.as_array(faces, "faces", (-1, 3), np.int64)
-    if len(f) == 0 or f.min() < 0 or f.max() >= len(s0):
-        raise ValueError(f"faces must index [0, {len(s0)}); got {len(f)} faces"
-                         + (f" with range [{f.min()}, {f.max()}]" if len(f) else ""))
+    f = _checks.face_indices(faces, len(s0), vertices_name="source_neutral")
     return s0, s1, t0, f
 
 

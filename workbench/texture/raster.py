@@ -47,10 +47,8 @@ def rasterize(points_px, faces, shape, depth=None) -> tuple[np.ndarray, np.ndarr
     (10, [1.0, 0.0, 0.0])
     """
     p_all = _checks.as_array(points_px, "points_px", (-1, 2))
-    f_all = _checks.as_array(faces, "faces", (-1, 3), np.int64)
+    f_all = _checks.face_indices(faces, len(p_all), vertices_name="points_px", allow_empty=True)
     h, w = int(shape[0]), int(shape[1])
-    if len(f_all) and (f_all.min() < 0 or f_all.max() >= len(p_all)):
-        raise ValueError(f"faces must index [0, {len(p_all)}); got range [{f_all.min()}, {f_all.max()}]")
     iz = None
     if depth is not None:
         z = _checks.as_array(depth, "depth", (len(p_all),))
