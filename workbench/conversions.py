@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-__all__ = ["bilinear_with_spread", "euler_yxz_deg", "matrix_from_euler_yxz_deg", "rodrigues", "rot_x", "rot_y",
+__all__ = ["bilinear_with_spread", "euler_yxz_deg", "matrix_from_euler_yxz_deg", "project_px", "rodrigues", "rot_x", "rot_y",
            "rot_z", "rotation_angle_deg", "rotation_vector", "sample_bilinear", "sample_texture_uv", "scale_K", "skew"]
 
 
@@ -208,6 +208,27 @@ def sample_texture_uv(tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
     i = y0 * w + x0                                              # flat texel index: np.take is the fast gather
     return ((1 - ax) * (1 - ay) * np.take(t, i, 0) + ax * (1 - ay) * np.take(t, i + 1, 0)
             + (1 - ax) * ay * np.take(t, i + w, 0) + ax * ay * np.take(t, i + w + 1, 0))
+
+
+def project_px(p_cam: np.ndarray, K: np.ndarray, dist) -> np.ndarray:
+    """(n, 3) camera-frame points -> (n, 2) raw pixels: ``K`` on ``x / z`` without distortion
+    (``dist`` None or all zero), else ``cv2.projectPoints``. Points at z = 0 give inf / NaN.
+
+    Examples
+    --------
+    >>> K = np.array([[1000.0, 0, 320], [0, 1000, 240], [0, 0, 1]])
+    >>> project_px(np.array([[65.0, -13.0, 650.0]]), K, None).round(6).tolist()
+    [[420.0, 220.0]]
+    """
+    if dist is None or not np.any(dist):
+        uvw = p_cam @ K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return uvw[:, :2] / uvw[:, 2:3]
+    import cv2
+
+    out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
+                               np.zeros(3), K, np.asarray(dist, np.float64))
+    return out.reshape(-1, 2)
 
 
 UNDISTORT_CRITERIA = (3, 100, 1e-13)  # cv2.TERM_CRITERIA_COUNT | EPS: iterations, normalised units

@@ -42,7 +42,7 @@ from workbench import _checks
 from workbench.camera import Camera
 
 __all__ = ["DEFAULT_SIZE_PX", "REFERENCE_SIZE_MM", "TEMPLATE_FROM_CAMERA", "VERTICAL_FOV_DEG", "VIEWS", "VIEW_YAW_DEG",
-           "calibrated_camera", "check_size", "project_cam", "view_camera"]
+           "calibrated_camera", "check_size", "view_camera"]
 
 VIEWS = ("front", "left30", "right30", "profile", "camera")
 VIEW_YAW_DEG = {"front": 0.0, "left30": 30.0, "right30": -30.0, "profile": 90.0}
@@ -52,19 +52,6 @@ DEFAULT_SIZE_PX = (640, 480)
 
 # (x, y, z) camera -> (x, -y, -z): turns the OpenCV camera frame into the template's axes.
 TEMPLATE_FROM_CAMERA = np.diag([1.0, -1.0, -1.0])
-
-def project_cam(p_cam: np.ndarray, K: np.ndarray, dist) -> np.ndarray:
-    """(n, 3) camera-frame points -> (n, 2) pixels (OpenCV; cv2.projectPoints with distortion)."""
-    if dist is None or not np.any(dist):
-        uvw = p_cam @ K.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return uvw[:, :2] / uvw[:, 2:3]
-    import cv2
-
-    out, _ = cv2.projectPoints(np.ascontiguousarray(p_cam, np.float64).reshape(-1, 1, 3), np.zeros(3),
-                               np.zeros(3), K, np.asarray(dist, np.float64))
-    return out.reshape(-1, 2)
-
 
 def view_camera(
     view: str,

@@ -50,10 +50,9 @@ import numpy as np
 
 from workbench import _checks
 from workbench.camera import Camera
-from workbench.conversions import sample_bilinear
+from workbench.conversions import project_px, sample_bilinear
 from workbench.geometry import vertex_normals
-from workbench.render.camera import (DEFAULT_SIZE_PX, TEMPLATE_FROM_CAMERA, VIEWS, calibrated_camera,
-                                     project_cam, view_camera)
+from workbench.render.camera import DEFAULT_SIZE_PX, TEMPLATE_FROM_CAMERA, VIEWS, calibrated_camera, view_camera
 from workbench.render.visibility import projected_box
 
 FRAMES = ("template", "camera")
@@ -187,7 +186,7 @@ class _MeshShader:
         self.line = None
         if wireframe:
             pc = cam.to_cam(v)
-            ideal = project_cam(pc, cam.K, None)                         # (n, 2) undistorted pixels
+            ideal = project_px(pc, cam.K, None)                         # (n, 2) undistorted pixels
             ok = (pc[f, 2] > 0).all(1)                                     # (m,) triangles in front
             self.line = (ideal, ok, np.asarray(line_rgb, float), float(line_width_px))
 
@@ -202,7 +201,7 @@ class _MeshShader:
         drawn = np.flatnonzero(count)
         fu = self.f[drawn]
         uv = self.uvs[fu] * [tw, th]                                     # (d, 3, 2) texels
-        px = project_cam(self.cam.to_cam(self.v[fu.ravel()]), self.cam.K, None).reshape(-1, 3, 2)
+        px = project_px(self.cam.to_cam(self.v[fu.ravel()]), self.cam.K, None).reshape(-1, 3, 2)
 
         def area(p):
             return 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
@@ -557,7 +556,7 @@ def _draw_points(rgb, depth, cam: Camera, pts_world, colors, size_px: float) -> 
     if not front.any():
         return
     pc, colors = pc[front], colors[front]
-    uv = project_cam(pc, cam.K, cam.dist_coeffs if cam.has_distortion else None)  # (k, 2)
+    uv = project_px(pc, cam.K, cam.dist_coeffs if cam.has_distortion else None)  # (k, 2)
     r = 0.5 * size_px
     reach = int(math.ceil(r + 0.5))
     oy, ox = np.mgrid[-reach:reach + 1, -reach:reach + 1]

@@ -8,7 +8,7 @@ import numpy as np
 
 from workbench import _checks
 from workbench.camera import Camera
-from workbench.render.camera import project_cam
+from workbench.conversions import project_px
 
 __all__ = ["SurfaceHits", "projected_box", "surface_depth", "visible_surface"]
 
@@ -101,13 +101,13 @@ def projected_box(camera: Camera, points_world: np.ndarray, margin_px: float = 1
     pc = camera.to_cam(points_world)
     if np.any(pc[:, 2] <= 1e-6 * max(1.0, float(np.abs(pc).max()))):
         return 0, 0, W - 1, H - 1
-    ideal = project_cam(pc, camera.K, None)
+    ideal = project_px(pc, camera.K, None)
     if camera.has_distortion:
         # lens polynomials fold back far outside the field: trust them only near the image
         lo, hi = ideal.min(0), ideal.max(0)
         if lo[0] < -0.1 * W or lo[1] < -0.1 * H or hi[0] > 1.1 * W or hi[1] > 1.1 * H:
             return 0, 0, W - 1, H - 1
-        p = project_cam(pc, camera.K, camera.dist_coeffs)
+        p = project_px(pc, camera.K, camera.dist_coeffs)
     else:
         p = ideal
     lo = np.floor(p.min(0) - margin_px).astype(np.int64)

@@ -30,7 +30,7 @@ import numpy as np
 
 from workbench import _checks
 from workbench.camera import Camera
-from workbench.conversions import rodrigues
+from workbench.conversions import project_px, rodrigues, undistort_normalized
 from workbench.synth.raycast import supersample_centres
 from workbench.synth.rig import StereoRig
 
@@ -44,28 +44,14 @@ _RAYS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # camera -> {
 def camera_rays(camera: Camera, supersample: int) -> np.ndarray:
     """Undistorted normalised rays of all supersamples of ``camera`` -> (h * s, w * s, 2) float32
     (x/z, y/z); computed once per camera and supersampling."""
-    import cv2
-
     cache = _RAYS.setdefault(camera, {})
     if supersample not in cache:
         w, h = camera.image_size_px
         s = supersample
         uu, vv = np.meshgrid(supersample_centres(0, w, s), supersample_centres(0, h, s))
-        pts = np.stack([uu, vv], -1).reshape(-1, 1, 2)
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-        xy = cv2.undistortPoints(pts, camera.K, camera.dist_coeffs, None, None, None, crit)
+        xy = undistort_normalized(np.stack([uu, vv], -1).reshape(-1, 2), camera.K, camera.dist_coeffs)
         cache[s] = xy.reshape(h * s, w * s, 2).astype(np.float32)
     return cache[supersample]
-
-
-def project_cam(camera: Camera, points_cam_mm: np.ndarray) -> np.ndarray:
-    """Project (n, 3) points of ``camera``'s own frame (z > 0) -> (n, 2) distorted pixels
-    (``cv2.projectPoints``)."""
-    import cv2
-
-    pts = np.asarray(points_cam_mm, np.float64).reshape(-1, 3)
-    uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), camera.K, camera.dist_coeffs)
-    return uv.reshape(-1, 2)
 
 
 def board_camera(K, dist, image_size_px) -> Camera:
@@ -191,7 +177,7 @@ def _board_window(camera, board, R, t, s):
     if np.linalg.norm(X[:, :2] / X[:, 2:], axis=1).max() > r_img:
         # beyond the image a distortion polynomial may fold back: do not trust the projected outline
         return 0, h * s, 0, w * s
-    uv = project_cam(camera, X)
+    uv = project_px(X, camera.K, camera.dist_coeffs)
     u0, v0 = np.floor(uv.min(0) - 4).astype(int)
     u1, v1 = np.ceil(uv.max(0) + 4).astype(int)
     u0, u1 = max(u0, 0), min(u1, w)
@@ -274,7 +260,7 @@ def random_board_poses(
             if np.any(Xc[:, 2] <= 0):
                 ok = False
                 break
-            uv = project_cam(cam, Xc)
+            uv = project_px(Xc, cam.K, cam.dist_coeffs)
             cw, ch = cam.image_size_px
             lo = (box[0], box[1]) if k == 0 else (margin_px, margin_px)
             hi = (box[2], box[3]) if k == 0 else (cw - 1 - margin_px, ch - 1 - margin_px)

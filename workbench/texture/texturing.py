@@ -179,9 +179,9 @@ class View:
 
     def project(self, points_left: np.ndarray) -> np.ndarray:
         """(k, 3) left-frame points -> (k, 2) raw image pixels (OpenCV, lens distortion included)."""
-        from workbench.render.camera import project_cam
+        from workbench.conversions import project_px
 
-        return project_cam(self.to_cam(np.asarray(points_left, float)), self.K,
+        return project_px(self.to_cam(np.asarray(points_left, float)), self.K,
                             self.dist if np.any(self.dist) else None)
 
 
