@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import _checks
-from workbench.conversions import undistort_normalized, undistort_px
+from workbench.conversions import project_px, undistort_normalized, undistort_px
 
 
 def check_image_size(image_size_px) -> tuple[int, int]:
@@ -107,7 +107,7 @@ class Camera:
         return p @ self.R_cam_from_world.T + self.t_cam_from_world_mm
 
     def project(self, points_world_mm: np.ndarray) -> np.ndarray:
-        """(n, 3) world-frame mm -> (n, 2) raw pixels (u, v): ``cv2.projectPoints`` in closed form.
+        """(n, 3) world-frame mm -> (n, 2) raw pixels (u, v) (:func:`workbench.conversions.project_px`).
 
         Examples
         --------
@@ -115,13 +115,7 @@ class Camera:
         >>> cam.project(np.array([[65.0, -13.0, 650.0]])).round(6).tolist()
         [[420.0, 220.0]]
         """
-        if not self.has_distortion:
-            x = self.to_cam(points_world_mm) @ self.K.T  # (n, 3)
-            return x[:, :2] / x[:, 2:3]
-        p = self.to_cam(points_world_mm)
-        xd, yd = _distort(p[:, 0] / p[:, 2], p[:, 1] / p[:, 2], self.dist_coeffs)
-        K = self.K
-        return np.stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]], 1)
+        return project_px(self.to_cam(points_world_mm), self.K, self.dist_coeffs if self.has_distortion else None)
 
     def normalized_rays(self, uv_px: np.ndarray) -> np.ndarray:
         """(n, 2) raw pixels -> (n, 2) undistorted normalized coordinates (x, y): ray (x, y, 1)
@@ -150,10 +144,3 @@ class Camera:
                       np.asarray(dist_coeffs, np.float64), self.name)
 
 
-def _distort(x: np.ndarray, y: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV's [k1, k2, p1, p2, k3] model on normalized coordinates (x, y) -> (x_d, y_d)."""
-    k1, k2, p1, p2, k3 = d
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    return (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
