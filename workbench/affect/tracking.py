@@ -106,6 +106,10 @@ class TrackerConfig:
                       0.0-0.3 deg further from the truth, median, than the fit's own)
     pose_calibration_deg : turn of the renders that calibrate how the landmarks slide as the head
                       turns (:func:`pose_gradient`); None = no such calibration
+    pose_passes     : pose-only fits with the turn-calibrated landmarks, each starting (and placing
+                      the landmarks) at the rotation the previous one found; on the dev videos 2
+                      passes against 1: median / p90 error 2.05 / 3.82 -> 1.99 / 3.80 deg (subject_01,
+                      where it was chosen), 1.95 / 3.83 -> 1.93 / 3.78 (subject_02, held out); 3: no better
     min_detection_confidence, min_tracking_confidence : MediaPipe's thresholds
     """
 
@@ -123,6 +127,7 @@ class TrackerConfig:
     d_cutoff_hz: float = 1.0
     filter_pose: bool = False
     pose_calibration_deg: float | None = 20.0
+    pose_passes: int = 2
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
 
@@ -145,6 +150,8 @@ class TrackerConfig:
             raise ValueError(f"ridge must be >= 0; got {self.ridge!r}")
         if self.pose_calibration_deg is not None and not 2.0 <= self.pose_calibration_deg <= 40.0:
             raise ValueError(f"pose_calibration_deg must lie in [2, 40] or be None; got {self.pose_calibration_deg!r}")
+        if not (isinstance(self.pose_passes, int) and 1 <= self.pose_passes <= 10):
+            raise ValueError(f"pose_passes must be an integer in [1, 10]; got {self.pose_passes!r}")
         if self.min_cutoff_hz is not None and not self.min_cutoff_hz > 0:
             raise ValueError(f"min_cutoff_hz must be > 0 or None; got {self.min_cutoff_hz!r}")
         if not self.beta >= 0:
@@ -556,7 +563,11 @@ class Tracker:
         if self.person.pose_gradient_mm is not None:
             # the pose again with the turn-calibrated landmarks, the expression held: the
             # intensities (and the mapping learned on them) stay those of the plain model
-            R_out = fit_frame(self.person, lm, self.K, self.state, self.use, self.config, False, *pts, turned=True).R
+            st = self.state
+            for _ in range(self.config.pose_passes):        # each pass moves the landmarks to its start's turn
+                st = fit_frame(self.person, lm, self.K, FitState(st.R, st.T, self.state.a), self.use, self.config,
+                               False, *pts, turned=True)
+            R_out = st.R
         tm["fit"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         w = self.mapping.weights(self.state.a, self.person.prototypes)
