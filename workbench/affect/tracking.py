@@ -31,9 +31,10 @@ Per frame (:class:`Tracker`):
    or from PnP (``cv2.solvePnP``) when the face is (re)found. Texture points on the face's rigid
    part (:class:`TexturePoints`: tracked frame to frame by Lucas-Kanade, put on the fitted face
    when found) join the pose term: they follow the skin, where MediaPipe's landmarks lag a turn.
-   With a turn calibration, the reported rotation comes from a second, pose-only fit with the
-   turned landmark model, the intensities held (fitting them with it too cost clear-frame
-   accuracy on both dev videos; the mapping is learned on the plain model's intensities).
+   With a turn calibration, the reported rotation comes from pose-only fits with the turned
+   landmark model (``pose_passes``, each placing the landmarks at the rotation the previous one
+   found), the intensities held (fitting them with it too cost clear-frame accuracy on both dev
+   videos; the mapping is learned on the plain model's intensities).
 4. **Emotion weights from the intensities**: a 6 x (k + 1) non-negative matrix (``mapping``,
    :func:`load_mapping`) learned on the dev videos by ``pipelines/learn_track_mapping.py``
    (``workbench/affect/track_mapping.json``; it names the basis it was learned on by a
