@@ -1,11 +1,11 @@
 """The triangle mesh type: its arrays validated once, its derived data computed on first use and
-kept (normals, areas, edges, edge-face pairs, boundary, adjacency).
+kept (face normals; edges, edge counts, edge-face pairs, boundary).
 
 A :class:`Mesh` is vertices plus a :class:`Topology` (the faces and what follows from them
 alone). :meth:`Mesh.with_vertices` moves the vertices and keeps the topology with its caches, so a
-template deformed into a fit, an emotion or a frame of the sender pays for its edges and
-adjacency once. The numbers are :mod:`workbench.geometry`'s, bit for bit; the type only stops
-them being recomputed and the arrays being re-validated by every function a mesh passes through.
+deformed template pays for its edges once. The numbers are :mod:`workbench.geometry`'s, bit for
+bit; the type only stops them being recomputed and the arrays being re-validated by every
+function a mesh passes through (:mod:`workbench.surface.quality`; the Template's topology).
 
 Conventions: ``vertices`` (n, 3) float64 in any one frame and unit; ``faces`` (m, 3) int64,
 0-based, counter-clockwise seen from outside. Both are read-only.
@@ -13,11 +13,11 @@ Conventions: ``vertices`` (n, 3) float64 in any one frame and unit; ``faces`` (m
 Examples
 --------
 >>> m = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
->>> len(m.edges), m.boundary_vertices.tolist(), round(float(m.face_areas.sum()), 4)
-(6, [], 2.366)
+>>> len(m.topology.edges), m.topology.boundary_vertices.tolist(), len(m.topology.interior_edge_face_pairs)
+(6, [], 6)
 >>> moved = m.with_vertices(m.vertices * 2.0)
->>> moved.topology is m.topology, round(float(moved.face_areas.sum()), 4)
-(True, 9.4641)
+>>> moved.topology is m.topology, moved.face_normals[3].round(3).tolist()
+(True, [0.577, 0.577, 0.577])
 """
 from __future__ import annotations
 
@@ -30,26 +30,22 @@ from workbench import _checks, geometry
 __all__ = ["Mesh", "Topology"]
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 class Topology:
     """The faces of a mesh of ``n_vertices`` vertices and what follows from them alone."""
 
     def __init__(self, faces, n_vertices: int):
-        _, f = _checks.triangle_mesh(np.zeros((int(n_vertices), 3)), faces)   # the faces' rules
-        f = np.array(f, np.int64)                    # our own copy: callers keep theirs
-        f.setflags(write=False)
-        self.faces = f
+        self.faces = _readonly(np.array(_checks.face_indices(faces, int(n_vertices))))   # our own copy
         self.n_vertices = int(n_vertices)
-
-    @property
-    def n_faces(self) -> int:
-        return len(self.faces)
 
     @cached_property
     def _edges_counts(self) -> tuple[np.ndarray, np.ndarray]:
         e, c = geometry.edges_with_counts(self.faces)
-        e.setflags(write=False)
-        c.setflags(write=False)
-        return e, c
+        return _readonly(e), _readonly(c)
 
     @property
     def edges(self) -> np.ndarray:
@@ -64,21 +60,12 @@ class Topology:
     @cached_property
     def interior_edge_face_pairs(self) -> np.ndarray:
         """(k, 2) int64 pairs of faces sharing an edge used by exactly two faces, in edge order."""
-        p = geometry.interior_edge_face_pairs(self.faces)
-        p.setflags(write=False)
-        return p
+        return _readonly(geometry.interior_edge_face_pairs(self.faces))
 
     @cached_property
     def boundary_vertices(self) -> np.ndarray:
         """(b,) int64 sorted vertices on boundary edges."""
-        b = np.unique(self.edges[self.edge_counts == 1])
-        b.setflags(write=False)
-        return b
-
-    @cached_property
-    def vertex_adjacency(self):
-        """(n, n) scipy CSR float64, 1.0 where two vertices share an edge (do not modify)."""
-        return geometry.vertex_adjacency(self.n_vertices, self.faces)
+        return _readonly(np.unique(self.edges[self.edge_counts == 1]))
 
 
 class Mesh:
@@ -95,8 +82,7 @@ class Mesh:
             topo = faces
         else:
             topo = Topology(faces, len(v))
-        v.setflags(write=False)
-        self.vertices = v
+        self.vertices = _readonly(v)
         self.topology = topo
 
     @classmethod
@@ -121,57 +107,7 @@ class Mesh:
     def faces(self) -> np.ndarray:
         return self.topology.faces
 
-    @property
-    def n_vertices(self) -> int:
-        return len(self.vertices)
-
-    @property
-    def n_faces(self) -> int:
-        return len(self.topology.faces)
-
-    @property
-    def edges(self) -> np.ndarray:
-        return self.topology.edges
-
-    @property
-    def edge_counts(self) -> np.ndarray:
-        return self.topology.edge_counts
-
-    @property
-    def interior_edge_face_pairs(self) -> np.ndarray:
-        return self.topology.interior_edge_face_pairs
-
-    @property
-    def boundary_vertices(self) -> np.ndarray:
-        return self.topology.boundary_vertices
-
-    @property
-    def vertex_adjacency(self):
-        return self.topology.vertex_adjacency
-
-    @cached_property
-    def _face_cross(self) -> np.ndarray:
-        """(m, 3) unnormalised face normals, length twice the area."""
-        v, f = self.vertices, self.faces
-        return geometry.cross_rows(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-
-    @cached_property
-    def face_areas(self) -> np.ndarray:
-        """(m,) float64 triangle areas."""
-        a = 0.5 * np.linalg.norm(self._face_cross, axis=1)
-        a.setflags(write=False)
-        return a
-
     @cached_property
     def face_normals(self) -> np.ndarray:
         """(m, 3) unit face normals; NaN rows for zero-area faces."""
-        n = geometry.face_normals(self.vertices, self.faces, degenerate=np.nan)
-        n.setflags(write=False)
-        return n
-
-    @cached_property
-    def vertex_normals(self) -> np.ndarray:
-        """(n, 3) unit area-weighted vertex normals (:func:`workbench.geometry.vertex_normals`)."""
-        n = geometry.vertex_normals(self.vertices, self.faces)
-        n.setflags(write=False)
-        return n
+        return _readonly(geometry.face_normals(self.vertices, self.faces, degenerate=np.nan))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench import _checks
-from workbench.mesh import Mesh, Topology
+from workbench.mesh import Topology
 
 MESHES_DIR = Path(__file__).resolve().parent / "meshes"  # package data: workbench/meshes/
 TEMPLATE_VARIANTS = ("full", "paper")
@@ -80,13 +80,8 @@ class Template:
 
     @cached_property
     def topology(self):
-        """The faces' :class:`workbench.mesh.Topology` (edges, boundary, adjacency), built once."""
+        """The faces' :class:`workbench.mesh.Topology` (edges, boundary), built once."""
         return Topology(self.faces, self.n_vertices)
-
-    @property
-    def mesh(self):
-        """The rest shape as a :class:`workbench.mesh.Mesh` sharing :attr:`topology`."""
-        return Mesh(self.vertices_mm, self.topology)
 
     @property
     def parameter_names(self) -> tuple[str, ...]:

@@ -109,7 +109,7 @@ def mesh_quality(vertices, faces=None) -> dict:
     dihedral = dihedral_angles_deg(mesh)
     curvature = mean_curvature(mesh)
     interior = ~np.isnan(curvature)
-    edges = mesh.edges
+    edges = mesh.topology.edges
     both = interior[edges[:, 0]] & interior[edges[:, 1]]
     edge_diff = np.abs(curvature[edges[both, 0]] - curvature[edges[both, 1]])
     return {
@@ -223,7 +223,7 @@ def dihedral_angles_deg(vertices, faces=None) -> np.ndarray:
     """
     mesh = Mesh.of(vertices, faces)
     normals = mesh.face_normals                                    # (m, 3), NaN if degenerate
-    pairs = mesh.interior_edge_face_pairs                          # (k, 2) face indices
+    pairs = mesh.topology.interior_edge_face_pairs                          # (k, 2) face indices
     cosang = np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]])
     cosang = cosang[np.isfinite(cosang)]
     return np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
@@ -288,7 +288,7 @@ def mean_curvature(vertices, faces=None) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         lx = (lap @ vertices) / vertex_area[:, None]                # (n, 3) = 2 H n
     curvature = 0.5 * np.linalg.norm(lx, axis=1)
-    edges, counts = mesh.edges, mesh.edge_counts
+    edges, counts = mesh.topology.edges, mesh.topology.edge_counts
     on_boundary = np.zeros(n, dtype=bool)
     on_boundary[edges[counts != 2].ravel()] = True
     curvature[on_boundary | ~(vertex_area > 0)] = np.nan
