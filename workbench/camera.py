@@ -115,7 +115,7 @@ class Camera:
         >>> cam.project(np.array([[65.0, -13.0, 650.0]])).round(6).tolist()
         [[420.0, 220.0]]
         """
-        return project_px(self.to_cam(points_world_mm), self.K, self.dist_coeffs if self.has_distortion else None)
+        return project_px(self.to_cam(points_world_mm), self.K, self.dist_coeffs)
 
     def normalized_rays(self, uv_px: np.ndarray) -> np.ndarray:
         """(n, 2) raw pixels -> (n, 2) undistorted normalized coordinates (x, y): ray (x, y, 1)

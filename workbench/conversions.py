@@ -1,6 +1,6 @@
 """Conversions every stage uses: rotation vectors (Rodrigues), axis rotations and Euler angles,
 cross-product matrices, intrinsics of a scaled image, bilinear sampling (of images, of
-measurement maps, of textures by UV), undistorted pixels.
+measurement maps, of textures by UV), projection and undistortion of pixels.
 
 One implementation of each, so that two stages given the same input compute the same bits.
 Pixel convention: OpenCV, integer coordinates are pixel centres, x = column, y = row.
@@ -12,8 +12,9 @@ import math
 
 import numpy as np
 
-__all__ = ["bilinear_with_spread", "euler_yxz_deg", "matrix_from_euler_yxz_deg", "project_px", "rodrigues", "rot_x", "rot_y",
-           "rot_z", "rotation_angle_deg", "rotation_vector", "sample_bilinear", "sample_texture_uv", "scale_K", "skew"]
+__all__ = ["UNDISTORT_CRITERIA", "bilinear_with_spread", "euler_yxz_deg", "matrix_from_euler_yxz_deg", "project_px",
+           "rodrigues", "rot_x", "rot_y", "rot_z", "rotation_angle_deg", "rotation_vector", "sample_bilinear",
+           "sample_texture_uv", "scale_K", "skew", "undistort_normalized", "undistort_px"]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -239,7 +240,8 @@ def undistort_normalized(points_px, K, dist) -> np.ndarray:
 
     ``cv2.undistortPoints`` iterated to convergence (its default 5 iterations leave, at the
     corners of a 640x480 image, 5e-7 px with k1 = -0.12, 2e-4 px with k1 = -0.3, 1e-3 px with
-    k1 = -0.4); re-projecting gives the pixel back to ~1e-12 px. Without distortion (``dist`` None or all zero) the closed form ``K^-1``.
+    k1 = -0.4); re-projecting gives the pixel back to ~1e-12 px. Without distortion (``dist`` None
+    or all zero) the closed form ``K^-1``.
     """
     uv = np.asarray(points_px, np.float64).reshape(-1, 2)
     K = np.asarray(K, np.float64)

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
 from workbench import log
 from workbench.geometry import Similarity
 from workbench.fit.alignment import box_scale, horn_similarity
