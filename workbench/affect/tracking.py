@@ -566,8 +566,7 @@ class Tracker:
             # intensities (and the mapping learned on them) stay those of the plain model
             st = self.state
             for _ in range(self.config.pose_passes):        # each pass moves the landmarks to its start's turn
-                st = fit_frame(self.person, lm, self.K, FitState(st.R, st.T, self.state.a), self.use, self.config,
-                               False, *pts, turned=True)
+                st = fit_frame(self.person, lm, self.K, st, self.use, self.config, False, *pts, turned=True)
             R_out = st.R
         tm["fit"] = time.perf_counter() - t1
         t2 = time.perf_counter()

@@ -317,16 +317,12 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
     scene = MeshScene(v, f)                                        # one BVH for every view (left frame)
     used = v[np.unique(f)]
 
-    per_view, stats_levels = [], {}
-    for view in views:
-        level, image, px, cos, inside, unoccluded = _view_visibility(view, S, v, f, uv, X, nrm, face_n, a_, tk,
-                                                                     scene, used, tol, c0)
-        per_view.append((view, image, px, cos, inside, unoccluded))
-        stats_levels[view.name] = level
+    per_view = [(view, *_view_visibility(view, S, v, f, uv, X, nrm, face_n, a_, tk, scene, used, tol, c0))
+                for view in views]                                 # (view, level, image, px, cos, inside, seen)
 
     # winding reversed (normals into the head) when the median cosine over the unoccluded texels
     # of all views is negative: decided from counts, without gathering and sorting them
-    flipped = _median_below_zero([(c, u) for _, _, _, c, _, u in per_view])
+    flipped = _median_below_zero([(c, u) for *_, c, _, u in per_view])
     # freed as soon as they are done with, here and below: the bake's heap peak is what a fresh
     # process faults in (docs/PERFORMANCE.md)
     del X, nrm, scene
@@ -338,7 +334,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
                           "chart_texels": int(k), "normals_flipped": flipped}
     first = True
     while per_view:
-        view, image, px, cos, inside, unoccluded = per_view.pop(0)
+        view, level, image, px, cos, inside, unoccluded = per_view.pop(0)
         c = -cos if flipped else cos
         ok = unoccluded & (c > config.min_cos)
         idx = np.flatnonzero(ok)
@@ -358,7 +354,7 @@ def bake_texture(vertices_left, faces, uvs, views, config: TextureConfig = Textu
         weights[view.name] = wimg.reshape(S, S)
         stats[f"{view.name}_in_image_fraction"] = float(inside.mean()) if len(inside) else 0.0
         stats[f"{view.name}_visible_fraction"] = float(ok.mean()) if len(ok) else 0.0
-        stats[f"{view.name}_pyramid_level"] = stats_levels[view.name]
+        stats[f"{view.name}_pyramid_level"] = level
     seen_k = np.flatnonzero(wsum > 0)
     if not len(seen_k):
         raise StageError("texturing", f"no texel of the {k} on the mesh is visible in any of "
