@@ -62,7 +62,6 @@ def board_camera(K, dist, image_size_px) -> Camera:
     return Camera(np.asarray(K, np.float64), image_size_px=(int(w), int(h)), dist_coeffs=np.asarray(dist, np.float64))
 
 
-
 def board_texture(board) -> tuple[np.ndarray, tuple[float, float]]:
     """Albedo texture of ``board`` -> (image (th, tw) float32 in [0, 1], mm of texel (0, 0) centre).
 
@@ -196,7 +195,7 @@ def _texture_cached(board):
 
 
 def random_board_poses(
-    cameras: list[tuple[Camera, np.ndarray, np.ndarray]],
+    cameras: list[Camera],
     board,
     n_views: int,
     *,
@@ -210,8 +209,8 @@ def random_board_poses(
 
     Parameters
     ----------
-    cameras : list of (Camera, R_cam_from_first (3, 3), t_cam_from_first_mm (3,))
-        The first entry is the reference camera (R = I, t = 0).
+    cameras : list of Camera, each posed in the first one's frame (the first at R = I, t = 0,
+        the reference camera)
     coverage : float in (0, 1]
         Board corners fall inside the central ``coverage`` fraction of the reference image's width
         and height (1 = the whole image less ``margin_px``); lower values leave the image's outer
@@ -228,7 +227,7 @@ def random_board_poses(
     if n_views < 1:
         raise ValueError(f"n_views must be >= 1; got {n_views}")
     rng = np.random.default_rng() if rng is None else rng
-    cam0 = cameras[0][0]
+    cam0 = cameras[0]
     w, h = cam0.image_size_px
     half_w = min(coverage * w / 2, w / 2 - margin_px)
     half_h = min(coverage * h / 2, h / 2 - margin_px)
@@ -255,8 +254,8 @@ def random_board_poses(
         t = ray * z - R @ mid_b
         X = obj @ R.T + t
         ok = True
-        for k, (cam, Rc, tc) in enumerate(cameras):
-            Xc = X @ np.asarray(Rc).T + np.asarray(tc)
+        for k, cam in enumerate(cameras):
+            Xc = cam.to_cam(X)
             if np.any(Xc[:, 2] <= 0):
                 ok = False
                 break
@@ -268,7 +267,7 @@ def random_board_poses(
                 ok = False
                 break
             # the board must face the camera (seen from the front) for the detector's ordering
-            centre_b = R.T @ (-np.asarray(Rc).T @ np.asarray(tc) - t)   # camera centre, board frame
+            centre_b = R.T @ (cam.centre_world_mm - t)                 # camera centre, board frame
             if centre_b[2] >= 0:
                 ok = False
                 break
@@ -312,9 +311,7 @@ def render_rig_views(rig: StereoRig, board, n_views: int, *, coverage: float = 0
                      stereo: bool = True, seed: int = 0) -> BoardViews:
     """Render ``n_views`` board poses seen by both cameras of ``rig`` (only the left if not ``stereo``)."""
     rng = np.random.default_rng(seed)
-    cams = [(rig.left, np.eye(3), np.zeros(3))]
-    if stereo:
-        cams.append((rig.right, rig.R_right_from_left, rig.t_right_from_left_mm))   # render_board reads K, dist
+    cams = [rig.left, rig.right] if stereo else [rig.left]
     poses = random_board_poses(cams, board, n_views, coverage=coverage, max_tilt_deg=max_tilt_deg, rng=rng)
     kw = dict(supersample=supersample, noise_sigma=noise_sigma, blur_sigma_px=blur_sigma_px, rng=rng)
     left = [render_board(rig.left, board, R, t, **kw) for R, t in poses]

@@ -37,14 +37,6 @@ BOARD = dict(inner_corners=(9, 6), square_mm=25.0)   # 10 x 7 squares of 25 mm: 
 PIVOT_BEHIND_NOSE_MM = 95.0  # head yaw turns about the neck, roughly this far behind the nose tip
 
 
-def _cameras():
-    """(rig, left, right) of the example rig: the toed-in ``calib_dev``-like rig of board_synth."""
-    from workbench.synth.board_synth import toed_in_rig
-
-    r = toed_in_rig()
-    return r, r.left, r.right
-
-
 def _moved(mesh, R: np.ndarray, t: np.ndarray):
     """The textured mesh moved rigidly: X -> R X + t (left frame, mm)."""
     from workbench.synth.scene import SubjectMesh
@@ -123,7 +115,7 @@ def _head_turn_capture(mesh, scene, camera, turn_deg: float, key_vertices, confi
 
 def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, turn_deg: float = 15.0) -> list[Path]:
     """Write the three example folders under ``out_dir``; returns their paths."""
-    from workbench.synth.board_synth import render_rig_views
+    from workbench.synth.board_synth import render_rig_views, toed_in_rig
     from workbench.acquire.calibration import BoardSpec
     from workbench.synth.capture import render_capture
     from workbench.synth.raycast import RenderConfig
@@ -139,7 +131,8 @@ def run(out_dir: Path, seed: int = 7, views: int = 15, slide_mm: float = 80.0, t
     board = BoardSpec(**BOARD)
     key = load_template("full").key_points
     config = RenderConfig(supersampling=3)
-    brig, cam_l, cam_r = _cameras()
+    brig = toed_in_rig()                  # the calib_dev-like toed-in rig of the boards
+    cam_l, cam_r = brig.left, brig.right
     paths = []
 
     # (a) a stereo rig: two cameras, any known pose (calibrated by stereoCalibrate)
