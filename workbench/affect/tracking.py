@@ -280,8 +280,7 @@ def pose_gradient(person: PersonModel, faces, uvs, texture, K, image_size, angle
                 rv[ax] = sign * th
                 R = rodrigues(rv)
                 img = render_mesh((person.neutral_mm - c) @ R.T + c, faces, uvs=uvs, texture=texture, view="camera",
-                                  camera=cam,
-                                  background=(0.35, 0.35, 0.35), lighting="portrait")
+                                  camera=cam, background=(0.35, 0.35, 0.35), lighting="portrait")
                 lm = det(np.ascontiguousarray(img[:, :, ::-1]))
                 if lm is None:
                     return None
