@@ -23,6 +23,7 @@ from workbench import telepresence as tp
 from workbench.telepresence import bits
 from workbench.telepresence.server import LiveServer
 from workbench.geometry import Similarity
+from workbench.template import load_template
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--no-first-run", "--disable-background-networking",
@@ -159,6 +160,11 @@ def test_receiver_display_equals_the_senders_displayed_avatar(model, template, f
     # pose turns the whole display about the face origin
     posed = tp.animate_display(model, u, w, (20.0, 0.0, 0.0))
     np.testing.assert_allclose(posed, ref @ tp.pose_matrix(20, 0, 0).T, atol=1e-9)
+    # what every figure of the receiver draws (the track filmstrip, the video level): the display
+    np.testing.assert_array_equal(tp.shown(model, u, w, (20.0, 0.0, 0.0), model.display.neutral(u)), posed)
+    paper = tp.receiver_model(load_template("paper"), affect.load_library("paper"))
+    up = np.asarray(load_template("paper").vertices_mm, float)
+    np.testing.assert_array_equal(tp.shown(paper, up, w), tp.animate(paper, up, w))
     # the avatar package carries none of it: still only the 468 vertices and the texture
     pkg = tp.encode_avatar(u, np.full((512, 512, 3), 128, np.uint8), model)
     assert tp.decode_avatar(pkg, model).vertices_mm.shape == (468, 3) and len(pkg) <= 25_000

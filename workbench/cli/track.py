@@ -49,14 +49,15 @@ def run(video: Path, rdir: Path, out: Path, calib: Path | None = None, capture: 
 
 
 def _avatar(rec, texture):
-    """avatar(weights, pose_deg) -> the telepresence receiver's render of the face, 220 px high."""
+    """avatar(weights, pose_deg) -> the face as the telepresence receiver shows it (the displayed avatar), 220 px high."""
     from workbench import telepresence as tp
     from workbench.affect import library as affect
 
     model = tp.receiver_model(rec.template, affect.load_library(rec.template.variant))
     face_mm = tp.face_frame_mm(rec.vertices_cam_mm, rec.sim)
     draw = tp.FrameRenderer(model, texture, tp.video_camera(face_mm, 200, 220))
-    return lambda weights, pose_deg: draw(tp.animate(model, face_mm, weights, pose_deg))
+    state = None if model.display is None else model.display.neutral(face_mm)
+    return lambda weights, pose_deg: draw(tp.shown(model, face_mm, weights, pose_deg, state))
 
 
 def _run(video: Path, rdir: Path, out: Path, calib, capture, config, mapping_path) -> dict:

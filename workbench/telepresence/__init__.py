@@ -37,6 +37,7 @@ _EXPORTS = {
     "face_frame_mm": "receiver",
     "pose_matrix": "receiver",
     "receiver_model": "receiver",
+    "shown": "receiver",
     # package
     "Avatar": "package",
     "AvatarConfig": "package",

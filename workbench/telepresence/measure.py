@@ -29,7 +29,7 @@ from workbench.telepresence.bench import browser_latency
 from workbench.telepresence.frames import FrameRenderer, video_camera
 from workbench.telepresence.package import AvatarConfig, decode_avatar, encode_avatar
 from workbench.telepresence.report import write_report
-from workbench.telepresence.receiver import (EMOTICONS, EMOTION_RULE, EMOTIONS, animate, animate_display,
+from workbench.telepresence.receiver import (EMOTICONS, EMOTION_RULE, EMOTIONS, animate, shown,
                                              emoticon_events, face_frame_mm, pose_matrix, receiver_model)
 from workbench.telepresence.stream import (StreamConfig, bits_by_kind, coding_alternatives, decode_frames, dequantize,
                                            encode_frames, encode_stream_header, pack_stream, quantize, unpack_stream)
@@ -103,9 +103,7 @@ def _shown(model, neutral_mm, config=None, values_row=None) -> np.ndarray:
     else:
         ws, poses = dequantize(config, np.asarray(values_row)[None])
         w, pose = ws[0], None if poses is None else poses[0]
-    if model.display is None:
-        return animate(model, neutral_mm, w, pose)
-    return animate_display(model, neutral_mm, w, pose)
+    return shown(model, neutral_mm, w, pose)
 
 
 @dataclass(frozen=True, eq=False)

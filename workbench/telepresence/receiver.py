@@ -210,6 +210,15 @@ def animate_display(model: ReceiverModel, neutral_mm, weights, pose_deg=None, st
     return v
 
 
+def shown(model: ReceiverModel, neutral_mm, weights, pose_deg=None, state=None) -> np.ndarray:
+    """The vertices the receiver shows for one frame: the displayed avatar (:func:`animate_display`:
+    lips closed at neutral, mouth interior, eyes, folds) where the template has one, else the
+    template's own (:func:`animate`), whose mouth is bridged by triangles."""
+    if model.display is None:
+        return animate(model, neutral_mm, weights, pose_deg)
+    return animate_display(model, neutral_mm, weights, pose_deg, state)
+
+
 # ----------------------------------------------------------------------------- emoticon level
 
 
