@@ -42,10 +42,30 @@ def test_stream_pose_matches_codec_pose_matrix():
     (dict(iterations=0), r"iterations must be an integer in \[1, 50\]"),
     (dict(pose_calibration_deg=60.0), r"pose_calibration_deg must lie in \[2, 40\]"),
     (dict(basis="blend"), r"basis"),
+    (dict(dead_zone=0.3), r"dead_zone must lie in \[0, 0.3\)"),
+    (dict(dead_zone=-0.1), r"dead_zone must lie in"),
 ])
 def test_tracker_config_rejects_bad_settings(kw, match):
     with pytest.raises(ValueError, match=match):
         tk.TrackerConfig(**kw)
+
+
+def test_dead_zone_zeroes_the_floor_and_keeps_what_dominates():
+    w = np.linspace(0.0, 1.0, 1001)
+    out = tk.dead_zone(w, 0.15)
+    assert np.all(out[w <= 0.15] == 0.0)
+    np.testing.assert_array_equal(out[w >= tk.DOMINANT_WEIGHT], w[w >= tk.DOMINANT_WEIGHT])
+    assert np.all(np.diff(out) >= 0)                              # non-decreasing...
+    assert np.abs(np.diff(out)).max() < 3 * (w[1] - w[0])        # ...and continuous (slope 2 on the ramp)
+    assert tk.dead_zone([0.225], 0.15)[0] == pytest.approx(0.15)
+    # the dominant emotion and whether one dominates are unchanged
+    rng = np.random.default_rng(3)
+    W = rng.uniform(0, 0.6, (500, 6))
+    D = tk.dead_zone(W, 0.15)
+    top, dtop = W.max(1) >= tk.DOMINANT_WEIGHT, D.max(1) >= tk.DOMINANT_WEIGHT
+    np.testing.assert_array_equal(top, dtop)
+    np.testing.assert_array_equal(W.argmax(1)[top], D.argmax(1)[top])
+    np.testing.assert_array_equal(tk.dead_zone(W, 0.0), W)
 
 
 def test_rodrigues_and_geodesic():

@@ -44,6 +44,9 @@ Per frame (:class:`Tracker`):
 5. **Temporal filter**: a one-euro filter (Casiez et al., CHI 2012) per weight (and, if asked, per
    rotation component), causal; its lag is a fraction of a frame when the signal moves and about
    ``1 / (2 pi min_cutoff_hz)`` when it is still (where it only removes jitter).
+6. **Dead zone** (``dead_zone``, :func:`dead_zone`): weights at the noise floor of a neutral face
+   become 0, so that a neutral driver's avatar keeps its lips closed; weights from
+   :data:`DOMINANT_WEIGHT` up are untouched.
 
 A frame without a face is ``found = False`` and holds the last values.
 
@@ -76,6 +79,7 @@ from workbench.types import StageError
 log = logging.getLogger("workbench")
 
 BASES = ("au", "au_all", "emotion")
+DOMINANT_WEIGHT = 0.3      # a weight from which an emotion counts as shown (truth.json's "dominant")
 
 
 # ----------------------------------------------------------------------------- configuration
@@ -111,6 +115,13 @@ class TrackerConfig:
                       the landmarks) at the rotation the previous one found; on the dev videos 2
                       passes against 1: median / p90 error 2.05 / 3.82 -> 1.99 / 3.80 deg (subject_01,
                       where it was chosen), 1.95 / 3.83 -> 1.93 / 3.78 (subject_02, held out); 3: no better
+    dead_zone       : weights up to this are sent as 0, and from there to :data:`DOMINANT_WEIGHT`
+                      they ramp up linearly to it (:func:`dead_zone`); above it they are unchanged,
+                      so which emotion dominates, and whether one does, is the same. On the dev
+                      videos' neutral frames the mapped weights sum to about 0.55 (each 0.05-0.15,
+                      median), which parts the avatar's lips and shows its teeth on a neutral face.
+                      0.15: the median over the six emotions of their 90th percentile on the neutral
+                      frames of subject_01 (0.166; subject_02, held out: 0.154)
     min_detection_confidence, min_tracking_confidence : MediaPipe's thresholds
     """
 
@@ -129,6 +140,7 @@ class TrackerConfig:
     filter_pose: bool = False
     pose_calibration_deg: float | None = 20.0
     pose_passes: int = 2
+    dead_zone: float = 0.15
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
 
@@ -153,6 +165,8 @@ class TrackerConfig:
             raise ValueError(f"pose_calibration_deg must lie in [2, 40] or be None; got {self.pose_calibration_deg!r}")
         if not (isinstance(self.pose_passes, int) and 1 <= self.pose_passes <= 10):
             raise ValueError(f"pose_passes must be an integer in [1, 10]; got {self.pose_passes!r}")
+        if not (isinstance(self.dead_zone, (int, float)) and 0 <= self.dead_zone < DOMINANT_WEIGHT):
+            raise ValueError(f"dead_zone must lie in [0, {DOMINANT_WEIGHT}); got {self.dead_zone!r}")
         if self.min_cutoff_hz is not None and not self.min_cutoff_hz > 0:
             raise ValueError(f"min_cutoff_hz must be > 0 or None; got {self.min_cutoff_hz!r}")
         if not self.beta >= 0:
@@ -352,6 +366,20 @@ class FitState:
     T: np.ndarray
     a: np.ndarray
     residual_px: float = float("nan")
+
+
+def dead_zone(weights, zero_up_to: float) -> np.ndarray:
+    """Weights with their noise floor removed: 0 up to ``zero_up_to``, then a linear ramp that
+    reaches :data:`DOMINANT_WEIGHT` at itself, unchanged above it (continuous, non-decreasing).
+
+    >>> dead_zone([0.1, 0.2, 0.3, 0.8], 0.15).round(3).tolist()
+    [0.0, 0.1, 0.3, 0.8]
+    """
+    w = np.asarray(weights, float)
+    if zero_up_to <= 0:
+        return w.copy()
+    ramp = DOMINANT_WEIGHT * np.maximum(w - zero_up_to, 0.0) / (DOMINANT_WEIGHT - zero_up_to)
+    return np.where(w >= DOMINANT_WEIGHT, w, ramp)
 
 
 def _project(X, K):
@@ -575,6 +603,7 @@ class Tracker:
             w = np.clip(self._filt_w(w, t_s), 0.0, 1.0)
             if self.config.filter_pose:
                 rv = self._filt_r(rv, t_s)
+        w = dead_zone(w, self.config.dead_zone)
         R = rodrigues(rv)
         pose = stream_pose_deg(R, self.person.cam_R)
         tm["map_filter"] = time.perf_counter() - t2
