@@ -331,13 +331,13 @@ def test_dev_videos(dev_data, tmp_path):
     frames, sec, dur, _, _ = mt.track(s, rdir, tk.TrackerConfig(), tk.MAPPING_FILE)
     ev = mt.evaluate(frames, *mt.read_truth(s))
     # measured 1.99 / 3.80 deg with two turn-calibrated pose passes (2.05 / 3.82 with one, 2.55 / 4.95 without)
-    # measured 2.05 / 3.82 deg with the turn calibration (2.55 / 4.95 without)
     assert ev["rotation_error_deg_median"] < 2.3 and ev["rotation_error_deg_p90"] < 4.3, ev
     assert ev["correlation"]["happy"] > 0.7 and ev["correlation"]["surprise"] > 0.8, ev["correlation"]
 
 
 def test_dev_video_of_someone_else_warns(dev_data, tmp_path):
-    """subject_02's video against subject_01's reconstruction: the fit residual says so."""
+    """Each dev video against the other person's reconstruction: the rigid landmarks' residual says
+    so; against the person's own it does not."""
     data = dev_data.parent / "expression_dev"
     if not data.is_dir():
         pytest.skip(f"{data} is absent (the expression dev set)")
@@ -345,9 +345,12 @@ def test_dev_video_of_someone_else_warns(dev_data, tmp_path):
     from workbench.cli import track as cli_track
 
     s1, s2 = mt.subjects(data)[:2]
-    rdir = mt.reconstruction(s1, tmp_path)
-    out = tmp_path / "t"
-    assert cli_track.main([str(s2 / "video" / "sender.mp4"), "--reconstruct", str(rdir), "--capture",
-                           str(s1 / "capture"), "--calib", str(s2 / "video" / "calib.json"), "--out", str(out)]) == 0
-    doc = json.loads((out / "track.json").read_text())
-    assert any("someone else" in w for w in doc["warnings"]), doc["warnings"]
+    rdirs = {s: mt.reconstruction(s, tmp_path) for s in (s1, s2)}
+    for recon_of, video_of in ((s1, s2), (s2, s1), (s1, s1)):
+        out = tmp_path / f"t_{recon_of.name}_{video_of.name}"
+        assert cli_track.main([str(video_of / "video" / "sender.mp4"), "--reconstruct", str(rdirs[recon_of]),
+                               "--capture", str(recon_of / "capture"), "--calib", str(video_of / "video" / "calib.json"),
+                               "--out", str(out)]) == 0
+        doc = json.loads((out / "track.json").read_text())
+        warned = any("someone else" in w for w in doc["warnings"])
+        assert warned == (recon_of != video_of), (recon_of.name, video_of.name, doc["rigid_residual_over_eye_distance"])

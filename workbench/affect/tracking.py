@@ -80,6 +80,7 @@ log = logging.getLogger("workbench")
 
 BASES = ("au", "au_all", "emotion")
 DOMINANT_WEIGHT = 0.3      # a weight from which an emotion counts as shown (truth.json's "dominant")
+RIGID_MM = 0.5             # landmarks that no basis field at intensity 1 moves further are the rigid ones
 
 
 # ----------------------------------------------------------------------------- configuration
@@ -457,6 +458,14 @@ def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config
     return FitState(R, T, a, float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))))
 
 
+def rigid_residual(person: PersonModel, landmarks_px, K, state: FitState, rigid) -> float:
+    """Median reprojection residual (px) of the ``rigid`` landmarks at the fitted ``state``."""
+    Y = person.landmarks_mm[rigid] + np.tensordot(state.a, person.basis_mm[:, rigid], 1)
+    c = person.centre_mm
+    r = _project((Y - c) @ state.R.T + c + state.T, np.asarray(K, float)) - np.asarray(landmarks_px, float)[rigid]
+    return float(np.median(np.linalg.norm(r, axis=1)))
+
+
 def pnp_state(person: PersonModel, landmarks_px, K, use, n_basis: int) -> FitState:
     """Pose of the landmark model by PnP (no expression), as a starting point."""
     import cv2
@@ -481,7 +490,9 @@ def pnp_state(person: PersonModel, landmarks_px, K, use, n_basis: int) -> FitSta
 class TrackFrame:
     """One tracked frame. weights (6,) of :data:`EMOTIONS`; pose_deg (yaw, pitch, roll);
     R_camera (3, 3); intensities (k,) of the basis before the mapping; residual_px: RMS
-    reprojection residual of the fit (nan when not found); held: values of an earlier frame."""
+    reprojection residual of the fit (nan when not found); held: values of an earlier frame;
+    rigid_residual_px: median residual of the landmarks no basis field moves by more than
+    :data:`RIGID_MM` (the face's proportions, which no expression explains: the identity check)."""
 
     index: int
     t_s: float
@@ -493,6 +504,7 @@ class TrackFrame:
     residual_px: float
     held: bool = False
     timings_s: dict = field(default_factory=dict)
+    rigid_residual_px: float = float("nan")
 
 
 class Tracker:
@@ -516,6 +528,8 @@ class Tracker:
         self.detector = detector or LandmarkDetector(False, self.config.min_detection_confidence,
                                                      self.config.min_tracking_confidence)
         self.use = np.setdiff1d(np.arange(len(person.neutral_mm)), face_oval())
+        moves = np.linalg.norm(person.basis_mm, axis=2).max(0)       # (n,) mm
+        self.rigid = self.use[moves[self.use] < RIGID_MM]
         self.state: FitState | None = None
         self._filt_w = self._filt_r = None
         if self.config.min_cutoff_hz is not None:
@@ -607,7 +621,8 @@ class Tracker:
         R = rodrigues(rv)
         pose = stream_pose_deg(R, self.person.cam_R)
         tm["map_filter"] = time.perf_counter() - t2
-        fr = TrackFrame(idx, float(t_s), True, w, pose, R, self.state.a.copy(), self.state.residual_px, False, tm)
+        fr = TrackFrame(idx, float(t_s), True, w, pose, R, self.state.a.copy(), self.state.residual_px, False, tm,
+                        rigid_residual(self.person, lm, self.K, self.state, self.rigid))
         self._last = fr
         return fr
 

@@ -18,9 +18,12 @@ from workbench.affect.tracking import EMOTIONS
 from workbench.types import StageError
 
 NO_FACE_WARN_S = 1.0          # a stretch without a face at least this long gets a warning
-# median fit residual / eye distance above this: probably someone else. On the dev videos the
-# same person gave 0.029-0.030, the other person's reconstruction 0.043-0.052
-IDENTITY_RESIDUAL = 0.037
+# median residual of the rigid landmarks (tracking.RIGID_MM) / eye distance above this: probably
+# someone else. On the dev videos the same person gave 0.0149 / 0.0175 and the other person's
+# reconstruction 0.0268 / 0.0308; 0.022 is about the geometric mean of the closest pair. (The RMS of
+# all landmarks separated them less, 0.024-0.028 against 0.036-0.048: the AUs absorb part of
+# another face.)
+IDENTITY_RESIDUAL = 0.022
 
 
 def no_face_stretches(found, fps: float, min_s: float = NO_FACE_WARN_S) -> list:
@@ -100,12 +103,13 @@ def check_result(video: Path, res: dict, eye_px: float) -> list:
     for a, b in no_face_stretches(found, fps):
         warnings.append(f"{video.name}: no face in frames {a}-{b} ({(b - a + 1) / fps:.1f} s); the stream holds "
                         f"the values of frame {a - 1 if a > 0 else 'none (zeros)'} there")
-    res_px = np.array([f.residual_px for f in frames if f.found])
-    rel = float(np.median(res_px)) / eye_px
+    res_px = float(np.median([f.rigid_residual_px for f in frames if f.found]))
+    rel = res_px / eye_px
     if rel > IDENTITY_RESIDUAL:
-        warnings.append(f"{video.name}: the reconstruction fits this face badly (median landmark residual "
-                        f"{np.median(res_px):.1f} px = {rel:.3f} of the eye distance, above {IDENTITY_RESIDUAL}): "
-                        "the video probably shows someone else than the reconstruction, or another camera")
+        warnings.append(f"{video.name}: the reconstruction fits this face badly (median residual of the landmarks "
+                        f"no expression moves {res_px:.2f} px = {rel:.3f} of the eye distance, above "
+                        f"{IDENTITY_RESIDUAL}): the video probably shows someone else than the reconstruction, "
+                        "or another camera")
     return warnings
 
 
@@ -141,9 +145,13 @@ def track_document(video: Path, rec, person, camera, config, mapping, res: dict,
                    "basis_names": list(person.basis_names), "mapping": mapping.source,
                    "filter": ("none" if config.min_cutoff_hz is None else
                               f"one-euro on the weights, min cutoff {config.min_cutoff_hz} Hz, beta {config.beta}"
-                              + ("; and on the rotation" if config.filter_pose else "; rotation unfiltered"))},
+                              + ("; and on the rotation" if config.filter_pose else "; rotation unfiltered")),
+                   "dead_zone": config.dead_zone},
         "found_frames": int(sum(found)), "found_fraction": sum(found) / n,
         "residual_px_median": float(np.median([f.residual_px for f in frames if f.found])),
+        "rigid_residual_px_median": float(np.median([f.rigid_residual_px for f in frames if f.found])),
+        "rigid_residual_over_eye_distance": float(np.median([f.rigid_residual_px for f in frames if f.found]))
+        / eye_distance_px(person, camera.K),
         "warnings": warnings,
         "speed": {"track_s_over_video_s": track_s / duration,
                   "stages_over_video_s": {k: v / duration for k, v in res["timings_s"].items()},
