@@ -51,7 +51,8 @@ _UPPER_FACE = ("forehead", "left_brow", "right_brow")
 # 1983); intensities are multiples of the AU fields (1.0 = grade E, the documented magnitude). The
 # grades are our own choice within each prototype (meshes/EMOTIONS.md says why for each): sad and fear
 # take AU4 at B so that AU1 still wins at the inner brow; surprise takes FACS's AU27 variant at C (a tall
-# oval); happy parts the lips (AU25 E, AU26 B) to bare the upper teeth as a full smile does; anger takes
+# oval); fear drops the jaw at E under its stretched lips; happy parts the lips (AU25 E, AU26 B) to bare
+# the upper teeth as a full smile does; anger takes
 # EMFACS's open-mouth prototype (4+5+7+10+23+25,26): the avatar's lips are closed at neutral, so the
 # pressed-lips prototypes (4+5+7+23/24) hardly differ from neutral below the brows.
 EMOTIONS = {
@@ -59,7 +60,7 @@ EMOTIONS = {
     "happy": {"AU6": 1.0, "AU12": 1.0, "AU25": 1.0, "AU26": FACS_INTENSITY["B"]},
     "sad": {"AU1": 1.0, "AU4": FACS_INTENSITY["B"], "AU15": 1.0, "AU17": FACS_INTENSITY["C"]},
     "fear": {"AU1": 1.0, "AU2": 1.0, "AU4": FACS_INTENSITY["B"], "AU5": 1.0, "AU7": FACS_INTENSITY["B"], "AU20": 1.0,
-             "AU25": 1.0, "AU26": FACS_INTENSITY["B"]},
+             "AU25": 1.0, "AU26": 1.0},
     "disgust": {"AU9": 1.0, "AU10": 1.0, "AU15": FACS_INTENSITY["C"],
                 "AU16": FACS_INTENSITY["A"], "AU25": FACS_INTENSITY["B"]},
     "anger": {"AU4": 1.0, "AU5": FACS_INTENSITY["C"], "AU7": 1.0, "AU10": FACS_INTENSITY["D"], "AU23": FACS_INTENSITY["C"],
