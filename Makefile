@@ -73,5 +73,5 @@ $(AUTO_VENV)/.installed: pyproject.toml constraints.txt
 clean:
 	find reports -mindepth 1 -maxdepth 1 ! -name .gitkeep -exec rm -rf {} +
 	rm -rf $(VENV) $(AUTO_VENV) build dist *.egg-info .pytest_cache .hypothesis \
-	  tools/gltf-validator/node_modules tools/gltf-viewer/node_modules workbench/telepresence/web/node_modules
+	  tools/gltf-validator/node_modules tools/gltf-viewer/node_modules tools/face-api/node_modules workbench/telepresence/web/node_modules
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +

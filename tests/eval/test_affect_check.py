@@ -358,3 +358,47 @@ def test_end_to_end_on_one_dev_person(tmp_path):
     # rows = 7 classes; columns = label, ours per view, the other viewers, the scan frame (200 px tiles)
     assert grid.shape[0] > 7 * 200 and grid.shape[1] > (1 + len(views) + len(viewers) - 1 + 1) * 200
     assert "/work/" not in (out / "affect.json").read_text() and str(tmp_path) not in (out / "affect.json").read_text()
+
+
+# ----------------------------------------------------------------------------- the second classifier
+
+def test_second_summary_counts_reads_per_render_and_class():
+    from workbench.eval.affect_check import second_opinion  # noqa: F401  (importable without Chromium)
+
+    renders = {view: {c: {"second_classifier": measure.second_entry(
+        {k: (0.9 if k == (c if view == "front" or c == "neutral" else "sad") else 0.1 / 6) for k in measure.CLASSES}, c)}
+        for c in measure.CLASSES} for view in measure.VIEWS}
+    scan = {c: {"second_classifier": measure.second_entry({k: (1.0 if k == "happy" else 0.0) for k in measure.CLASSES}, c)}
+            for c in measure.CLASSES}
+    s = measure.second_summary({"p1": {"renders": {"ours": renders}, "scan": scan}}, ["ours"])
+    # front reads all 7; the turned views read neutral, and sad (every class reads as sad there)
+    assert [r["read_of_7"] for r in s["per_render"]] == [7, 2, 2] and s["renders_reaching_4"] == 1
+    assert s["ours_read"]["sad"] == "3/3" and s["ours_read"]["happy"] == "1/3" and s["ours_read"]["neutral"] == "3/3"
+    assert s["read"]["scan"]["happy"] == "1/1" and s["read"]["scan"]["fear"] == "0/1"
+    e = measure.second_entry({"neutral": 0.2, "happy": 0.7, "sad": 0.1}, "sad")
+    assert e["top"] == "happy" and not e["read_as_itself"] and e["p_itself"] == pytest.approx(0.1)
+
+
+def test_second_classifier_reads_photographs():
+    """face-api's network in headless Chromium: the sample's neutral face reads neutral, and (with the
+    dev data) the scan-based happy peak of a sender video reads happy."""
+    pytest.importorskip("mediapipe", reason="mediapipe (extra auto) not installed")
+    from workbench.eval.affect_check import second_opinion
+
+    try:
+        second_opinion.check_available()
+    except StageError as exc:
+        pytest.skip(str(exc))
+    images = {"neutral": _sample_left()}
+    if EXPRESSION_DEV.is_dir():
+        vdir = EXPRESSION_DEV / "subject_01" / "video"
+        peak = faces.peak_frames(faces.read_truth(vdir / "truth.json"))["happy"]
+        images["happy"] = faces.read_video_frames(vdir / "sender.mp4", [peak.index])[peak.index]
+    with faces.FaceDetector() as det, second_opinion.FaceApiClassifier() as sc:
+        for want, img in images.items():
+            crop = measure.crop_rgb(img, det.crop(img, want).box_px, 112)
+            p = sc.classify(crop)
+            assert set(p) == set(measure.CLASSES) and sum(p.values()) == pytest.approx(1.0, abs=1e-4)
+            assert max(p, key=p.get) == want, p
+            flipped = sc.classify(np.ascontiguousarray(crop[::-1]))          # it reads the face, not the colours
+            assert abs(flipped[want] - p[want]) > 0.05, (p, flipped)

@@ -3,7 +3,7 @@
 Usage::
 
     python pipelines/measure_affect.py [PERSON_OR_FOLDER ...] [--out reports/affect]
-        [--viewers ours,three,telepresence] [--transfer percentage|deformation]
+        [--viewers ours,three,telepresence] [--transfer percentage|deformation] [--second-classifier]
 
 Inputs (default: every ``../shared/data/expression_dev/subject_*``): person folders (``capture/``
 + ``video/``), capture folders (the video is taken from ``../video`` beside them) or reconstruct
@@ -71,7 +71,7 @@ def read_scan(person):
 
 
 def measure_person(person, scan_input, work: Path, viewers, views: dict, transfer, detector, classifier, browsers,
-                   failed_dir: Path) -> tuple:
+                   failed_dir: Path, second=None) -> tuple:
     """(result dict, images {(viewer, view, class) | ("scan", class): RGB}) of one person."""
     from workbench.eval.affect_check import measure as m
 
@@ -102,7 +102,7 @@ def measure_person(person, scan_input, work: Path, viewers, views: dict, transfe
                 img = imgs[(c, view)]
                 name = f"{person.name} {viewer} {view} {c}"
                 images[(viewer, view, c)] = img
-                renders[viewer][view][c] = _score(detector, classifier, img, name, c, failed_dir)
+                renders[viewer][view][c] = _score(detector, classifier, img, name, c, failed_dir, second)
     scan = None
     if scan_input is not None:
         peaks, frames = scan_input
@@ -110,7 +110,8 @@ def measure_person(person, scan_input, work: Path, viewers, views: dict, transfe
         for c, p in peaks.items():
             img = frames[p.index]
             images[("scan", c)] = img
-            e = _score(detector, classifier, img, f"{person.name} sender.mp4 frame {p.index} ({c})", c, failed_dir)
+            e = _score(detector, classifier, img, f"{person.name} sender.mp4 frame {p.index} ({c})", c, failed_dir,
+                       second)
             e.update(frame=p.index, weight=round(p.weight, 3), others_max=round(p.others_max, 3),
                      head_rotation_deg=p.head_rotation_deg)
             scan[c] = e
@@ -121,7 +122,7 @@ def measure_person(person, scan_input, work: Path, viewers, views: dict, transfe
     return result, images
 
 
-def _score(detector, classifier, img, name, emotion, failed_dir: Path) -> dict:
+def _score(detector, classifier, img, name, emotion, failed_dir: Path, second=None) -> dict:
     from workbench import io
     from workbench.eval.affect_check import measure as m
     from workbench.types import StageError
@@ -135,14 +136,18 @@ def _score(detector, classifier, img, name, emotion, failed_dir: Path) -> dict:
         exc.file = saved.name             # error.json names the image, saved beside it for a look
         raise
     e.pop("_crop")
+    if second is not None:                # the same face box, in colour
+        e["second_classifier"] = m.second_entry(second.classify(m.crop_rgb(img, e["crop_box_px"], 112)), emotion)
     return m.annotate(e, emotion)
 
 
 def run(inputs, out: Path, viewers=("ours", "three", "telepresence"), transfer: str = "percentage",
-        views=None) -> dict:
+        views=None, second_classifier: bool = False) -> dict:
     """Measure ``inputs`` (person, capture or reconstruct folders) into ``out``; returns affect.json's content.
 
-    ``views``: names of :data:`workbench.eval.affect_check.measure.VIEWS` (default all three)."""
+    ``views``: names of :data:`workbench.eval.affect_check.measure.VIEWS` (default all three);
+    ``second_classifier``: also score every crop with face-api's network
+    (:mod:`workbench.eval.affect_check.second_opinion`, the one the grades were chosen with)."""
     from workbench import io
     from workbench.eval.affect_check import browser, faces, measure as m
     from workbench.eval.affect_check.classifier import ExpressionClassifier, FER_VERSION
@@ -168,7 +173,12 @@ def run(inputs, out: Path, viewers=("ours", "three", "telepresence"), transfer: 
             (out / stale).unlink(missing_ok=True)
     browsers = {}
     results, all_images = {}, {}
+    second = None
     try:
+        if second_classifier:
+            from workbench.eval.affect_check.second_opinion import FaceApiClassifier
+
+            second = browsers["second"] = FaceApiClassifier()
         if "three" in viewers:
             browsers["three"] = browser.GltfViewer(m.RENDER_PX, m.RENDER_PX)
         if "telepresence" in viewers:
@@ -178,7 +188,7 @@ def run(inputs, out: Path, viewers=("ours", "three", "telepresence"), transfer: 
                 log.info("measuring %s", person.name)
                 results[person.name], all_images[person.name] = measure_person(
                     person, scans[person.name], out / "work" / person.name, viewers, views, transfer, detector,
-                    classifier, browsers, out)
+                    classifier, browsers, out, second)
     finally:
         for b in browsers.values():
             b.close()
@@ -202,6 +212,14 @@ def run(inputs, out: Path, viewers=("ours", "three", "telepresence"), transfer: 
         "inputs": [io_name(p, out) for p in inputs],
         "people": results, "summary": summary, "table": rows,
     }
+    if second is not None:
+        from workbench.eval.affect_check import second_opinion
+
+        doc["second_classifier"] = {
+            "model": second_opinion.MODEL, "crop": "the same box as the classifier's, in colour, 112x112",
+            "use": "the network issue 20's AU grades were chosen with (subject_01 only; meshes/EMOTIONS.md); "
+                   "the classifier above is the reported figure",
+            "summary": m.second_summary(results, viewers)}
     out.mkdir(parents=True, exist_ok=True)
     for person in results:
         io.write_image_rgb(out / f"grid_{person}.png", m.grid_image(results[person], all_images[person], viewers))
@@ -248,6 +266,9 @@ def main(argv=None) -> int:
                     help="comma list of views (camera yaw toward the subject's left) (default: %(default)s)")
     ap.add_argument("--transfer", default="percentage", choices=["percentage", "deformation"],
                     help="expression transfer of the animation (default: %(default)s)")
+    ap.add_argument("--second-classifier", action="store_true",
+                    help="also score every crop with face-api's FaceExpressionNet (npm ci --prefix tools/face-api): "
+                         "the network the emotions' grades were chosen with, not the reported figure")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     viewers = tuple(v for v in args.viewers.split(",") if v)
@@ -259,7 +280,7 @@ def main(argv=None) -> int:
     if bad or not views:
         ap.error(f"--views must be a comma list of {list(m.VIEWS)}; got {args.views!r}")
     try:
-        doc = run(args.inputs or default_inputs(), args.out, viewers, args.transfer, views)
+        doc = run(args.inputs or default_inputs(), args.out, viewers, args.transfer, views, args.second_classifier)
     except Exception as exc:  # noqa: BLE001 - every failure ends as error.json and one line
         from workbench.cli._errors import fail
 
@@ -270,6 +291,11 @@ def main(argv=None) -> int:
     print()
     for t in doc["summary"]["targets"]:
         print(f"[{_verdict(t['pass'])}] {t['target']}: {t['measured']}")
+    if "second_classifier" in doc:
+        sec = doc["second_classifier"]["summary"]
+        print(f"\nsecond classifier (face-api; chose the grades, not the reported figure): renders with >= 4 of 7 "
+              f"read {sec['renders_reaching_4']} of {len(sec['per_render'])}; read per class (ours) "
+              + ", ".join(f"{c} {v}" for c, v in sec["ours_read"].items()))
     print(f"\nwrote {args.out / 'affect.json'}, {args.out / 'affect.html'} and the grids")
     return 0
 

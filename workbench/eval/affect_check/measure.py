@@ -116,7 +116,8 @@ def score(detector, classifier, rgb: np.ndarray, name: str) -> dict:
             "crop_box_px": list(crop.box_px), "detector_score": round(crop.score, 3), "_crop": crop}
 
 
-def _crop_rgb(rgb: np.ndarray, box, size: int = 160) -> np.ndarray:
+def crop_rgb(rgb: np.ndarray, box, size: int = 160) -> np.ndarray:
+    """The square colour crop ``box`` = (x0, y0, side) px of an RGB image, edge pixels repeated, at ``size``."""
     import cv2
 
     x0, y0, s = box
@@ -177,6 +178,30 @@ def summarize(results: dict, viewers) -> dict:
         rates.append(row)
     return {"per_render": per_render, "per_emotion": rates, "ratios": ratios,
             "targets": _targets(per_render, rates, ratios, viewers)}
+
+
+def second_entry(probs: dict, emotion: str) -> dict:
+    """A crop's reading by the second classifier (probabilities keyed by our class names)."""
+    top = max(probs, key=probs.get)
+    return {"probs": {k: float(f"{v:.6g}") for k, v in probs.items()}, "top": top,
+            "read_as_itself": top == emotion, "p_itself": float(f"{probs[emotion]:.6g}")}
+
+
+def second_summary(results: dict, viewers) -> dict:
+    """The second classifier's reads: per render (classes read of 7), per class for each viewer and the scans."""
+    per_render, read = [], {v: {c: [] for c in CLASSES} for v in (*viewers, "scan")}
+    for person, r in results.items():
+        for viewer in viewers:
+            for view, ent in r["renders"][viewer].items():
+                got = [c for c in CLASSES if ent[c]["second_classifier"]["read_as_itself"]]
+                per_render.append({"person": person, "viewer": viewer, "view": view, "read_of_7": len(got), "read": got})
+                for c in CLASSES:
+                    read[viewer][c].append(c in got)
+        for c, e in (r.get("scan") or {}).items():
+            read["scan"][c].append(e["second_classifier"]["read_as_itself"])
+    counts = {v: {c: f"{sum(x)}/{len(x)}" for c, x in d.items() if x} for v, d in read.items()}
+    return {"per_render": per_render, "renders_reaching_4": sum(r["read_of_7"] >= 4 for r in per_render),
+            "read": counts, "ours_read": counts.get("ours", {})}
 
 
 def _ratio(p: float, q: float) -> float:
@@ -299,6 +324,6 @@ def grid_image(person_result: dict, images: dict, viewers, tile_px: int = 200) -
                 tiles.append(np.full((tile_px, tile_px, 3), 255, np.uint8))
                 labels.append(head)
                 continue
-            tiles.append(_crop_rgb(img, e["crop_box_px"], tile_px))
+            tiles.append(crop_rgb(img, e["crop_box_px"], tile_px))
             labels.append(f"{'+' if e['read_as_itself'] else '-'}{head}: {e['top'][:5]} {e['p_itself']:.2f}")
     return image_grid(tiles, len(cols) + 1, labels)
