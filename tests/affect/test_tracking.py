@@ -44,6 +44,8 @@ def test_stream_pose_matches_codec_pose_matrix():
     (dict(basis="blend"), r"basis"),
     (dict(dead_zone=0.3), r"dead_zone must lie in \[0, 0.3\)"),
     (dict(dead_zone=-0.1), r"dead_zone must lie in"),
+    (dict(neutral_frames=-1), r"neutral_frames must be an integer in \[0, 300\]"),
+    (dict(neutral_frames=2.5), r"neutral_frames must be an integer"),
 ])
 def test_tracker_config_rejects_bad_settings(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -93,15 +95,40 @@ def test_no_face_stretches():
     assert no_face_stretches([False] * 16, 15.0) == [(0, 15)]
 
 
-def test_learn_mapping_recovers_a_nonnegative_matrix():
+def test_learn_mapping_recovers_the_prototypes():
     rng = np.random.default_rng(1)
-    A = rng.uniform(0, 1, (300, 5))
-    M = np.abs(rng.normal(0, 0.5, (6, 6))) * (rng.uniform(0, 1, (6, 6)) > 0.5)
-    W = em.features(A, False) @ M.T
-    np.testing.assert_allclose(em.learn_mapping(A, W), M, atol=1e-8)
-    Ms = em.learn_mapping(A - 0.5, np.clip(em.features(A - 0.5, True) @ np.abs(rng.normal(0, 1, (6, 11))).T, 0, None),
-                          signed=True)
-    assert Ms.shape == (6, 11) and (Ms >= 0).all()
+    W = rng.uniform(0, 1, (300, 6)) * (rng.uniform(0, 1, (300, 6)) > 0.6)
+    Q = rng.normal(0, 0.5, (5, 6))                              # signed: an AU may act in reverse
+    A = W @ Q.T + rng.normal(0, 0.01, (300, 5))
+    np.testing.assert_allclose(em.learn_mapping(A, W), Q, atol=0.01)
+    W1 = W.copy()
+    W1[:, 2] = W1[:, 1]                                          # fear never apart from sad
+    with pytest.raises(ValueError, match="every emotion"):
+        em.learn_mapping(A, W1)
+
+
+def test_mapping_compares_displacements_not_intensities():
+    """Two fields that move the face alike: a prototype written in one is found in the other, and
+    the weights stay in [0, 1]."""
+    rng = np.random.default_rng(2)
+    A = rng.normal(0, 1, (8, 50, 3))
+    A[1] = A[0]                                                  # AU 1 moves the face as AU 0 does
+    L = em.displacement_metric(A)
+    Q = np.zeros((8, 6))
+    Q[0, 0] = 1.0                                                # happy: AU 0
+    Q[2:, 1:] = rng.normal(0, 1, (6, 5))                         # the others: signed mixes of AUs 2-7
+    m = em.Mapping(Q, "test")
+    a = np.zeros(8)
+    a[1] = 0.8                                                   # happy's displacement, at 0.8, in the other AU
+    np.testing.assert_allclose(m.weights(a, None, L), [0.8, 0, 0, 0, 0, 0], atol=1e-6)
+    a = 0.5 * Q[:, 3] + 0.25 * Q[:, 5]
+    np.testing.assert_allclose(m.weights(a, None, L), [0, 0, 0, 0.5, 0, 0.25], atol=1e-6)
+    a = np.zeros(8)
+    a[0] = 3.0
+    w = m.weights(a, None, L)
+    assert w[0] == pytest.approx(1.0) and (w >= 0).all() and (w <= 1).all()
+    G = np.einsum("kmi,lmi->kl", A, A)
+    np.testing.assert_allclose(L.T @ L, G, rtol=1e-6, atol=1e-6)
 
 
 # ----------------------------------------------------------------------------- the fit, synthetic landmarks
@@ -151,7 +178,7 @@ def test_fit_recovers_pose_and_intensities_from_noisy_landmarks(template_person)
     a2 = np.zeros(len(names))
     for code, x in load_library("full").emotions["happy"].items():
         a2[names.index(code)] = x
-    w = tk.Mapping(None, "prototypes").weights(a2, p.prototypes)
+    w = tk.Mapping(None, "prototypes").weights(a2, p.prototypes, tk.person_metric(p))
     assert tk.EMOTIONS[int(np.argmax(w))] == "happy" and w.max() == pytest.approx(1.0, abs=1e-6)
 
 
@@ -170,16 +197,16 @@ def test_fit_bounds_hold(template_person):
 def test_stale_mapping_is_ignored_with_a_warning(template_person, tmp_path, caplog):
     path = tmp_path / "m.json"
     path.write_text(json.dumps({"basis": "au", "basis_names": list(template_person.basis_names),
-                                "fingerprint": "0000", "matrix": {e: [0.0] * 14 for e in tk.EMOTIONS}}))
+                                "fingerprint": "0000", "prototypes": {e: [0.0] * 14 for e in tk.EMOTIONS}}))
     with caplog.at_level(logging.WARNING, logger="workbench"):
         m = tk.load_mapping(template_person, path)
-    assert m.matrix is None and "another basis" in m.source
+    assert m.prototypes is None and "another basis" in m.source
     assert "re-learn" in caplog.text
 
 
 def test_shipped_mapping_matches_the_current_library(template_person):
     m = tk.load_mapping(template_person, tk.MAPPING_FILE)
-    assert m.matrix is not None, ("workbench/affect/track_mapping.json was learned on another emotion basis: "
+    assert m.prototypes is not None, ("workbench/affect/track_mapping.json was learned on another emotion basis: "
                                   "python pipelines/learn_track_mapping.py")
 
 
@@ -235,7 +262,8 @@ def test_rendered_clip_round_trip(sample_recon):
               + [(w(), [0, 0, 0])] + [(w(surprise=0.5), [-3, 3, 1])] + [(w(surprise=1.0), [-6, 5, 2])] * 2)
     frames, truth = render_clip(sample_recon, script)
     rec = read_fitted_face(sample_recon[0])
-    cfg = tk.TrackerConfig(min_cutoff_hz=None, basis="emotion")   # the rendered expressions are in this basis
+    # the rendered expressions are in this basis; the clip starts with 3 neutral frames
+    cfg = tk.TrackerConfig(min_cutoff_hz=None, basis="emotion", neutral_frames=3)
     person = tk.build_person(rec, cfg, capture_dir=sample_recon[1])
     assert person.calibration.startswith("capture left image")
     cam = tk.default_camera(rec, sample_recon[1])
@@ -333,6 +361,8 @@ def test_dev_videos(dev_data, tmp_path):
     # measured 1.99 / 3.80 deg with two turn-calibrated pose passes (2.05 / 3.82 with one, 2.55 / 4.95 without)
     assert ev["rotation_error_deg_median"] < 2.3 and ev["rotation_error_deg_p90"] < 4.3, ev
     assert ev["correlation"]["happy"] > 0.7 and ev["correlation"]["surprise"] > 0.8, ev["correlation"]
+    # the shipped prototypes were learned on this video too: measured 0.91 (0.87 with the earlier intensity map)
+    assert ev["correlation_median"] > 0.8 and ev["correlation"]["fear"] > 0.5, ev["correlation"]
 
 
 def test_dev_video_of_someone_else_warns(dev_data, tmp_path):

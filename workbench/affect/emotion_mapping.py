@@ -1,10 +1,17 @@
 """The tracker's emotion mapping: six emotion weights from the basis intensities of a frame
 (``workbench.affect.tracking``, module docstring step 4).
 
-A 6 x (k + 1) non-negative matrix on :func:`features` of the intensities, learned on the dev
-videos by ``pipelines/learn_track_mapping.py`` into :data:`MAPPING_FILE` (package data); it
-names the basis it was learned on by a fingerprint and is ignored, with a warning, when the basis
-has changed. Without one, the library's own EMFACS prototypes.
+Each emotion is a prototype in the basis: ``q_e`` (k intensities), the library's own EMFACS
+recipe or one learned on the dev videos by ``pipelines/learn_track_mapping.py`` into
+:data:`MAPPING_FILE` (package data). A frame's weights are the ``w`` in ``[0, 1]^6`` whose
+displacement ``sum_e w_e sum_k q_ek A_k`` best explains the frame's, ``sum_k a_k A_k``, on the
+person's landmarks (bounded least squares in the metric of the person's own fields ``A_k``,
+:func:`displacement_metric`), with ``a`` the intensities relative to the person's neutral.
+Compared in millimetres of the face, not intensity by intensity: AUs that move the same points
+(the lip AUs) trade intensity between frames and people, which a map on the intensities
+themselves learned as rules of one person and missed on another.
+The file names the basis it was learned on by a fingerprint and is ignored, with a warning, when
+the basis has changed.
 """
 from __future__ import annotations
 
@@ -26,41 +33,39 @@ MAPPING_FILE = Path(__file__).resolve().parent / "track_mapping.json"
 
 @dataclass(frozen=True, eq=False)
 class Mapping:
-    """Emotion weights ``clip(M [a, 1], 0, 1)`` from the basis intensities ``a``.
+    """Emotion weights from intensities by bounded least squares on emotion prototypes.
 
-    matrix : (6, k + 1) non-negative (last column: offset) or None = the library's prototypes
+    prototypes : (k, 6) each emotion's basis intensities (a column per emotion), or None = the
+                 library's recipes (``PersonModel.prototypes``)
     """
 
-    matrix: np.ndarray | None
+    prototypes: np.ndarray | None
     source: str
 
-    def weights(self, intensities, prototypes) -> np.ndarray:
-        a = np.asarray(intensities, float)
-        if self.matrix is not None:
-            return np.clip(self.matrix @ features(a, self.matrix.shape[1] > len(a) + 1), 0.0, 1.0)
-        from scipy.optimize import nnls
+    def weights(self, intensities, library_prototypes, metric) -> np.ndarray:
+        """(6,) weights in [0, 1] of ``intensities`` (k,) relative to the neutral face;
+        ``metric`` (k, k): :func:`displacement_metric` of the person's fields."""
+        from scipy.optimize import lsq_linear
 
-        return np.clip(nnls(prototypes, np.maximum(a, 0.0))[0], 0.0, 1.0)
-
-
-def features(intensities, signed: bool) -> np.ndarray:
-    """The mapping's inputs: ``[a, 1]``, or ``[max(a, 0), max(-a, 0), 1]`` for signed intensities."""
-    a = np.asarray(intensities, float)
-    if signed:
-        return np.concatenate([np.maximum(a, 0), np.maximum(-a, 0), np.ones(a.shape[:-1] + (1,))], axis=-1)
-    return np.concatenate([a, np.ones(a.shape[:-1] + (1,))], axis=-1)
+        Q = library_prototypes if self.prototypes is None else self.prototypes
+        L = np.asarray(metric, float)
+        return np.clip(lsq_linear(L @ Q, L @ np.asarray(intensities, float), bounds=(0.0, 1.0)).x, 0.0, 1.0)
 
 
-def feature_names(basis_names, signed: bool) -> tuple:
-    """Names of :func:`features`' columns: ``AU1, ..., 1`` or ``AU1+, ..., AU1-, ..., 1``."""
-    if signed:
-        return (*(f"{n}+" for n in basis_names), *(f"{n}-" for n in basis_names), "1")
-    return (*basis_names, "1")
+def displacement_metric(basis_mm) -> np.ndarray:
+    """(k, k) upper-triangular ``L`` with ``L^T L = G``, ``G_kl = sum_i A_k(i) . A_l(i)`` over the
+    fields' points (mm^2): ``|L a|`` is the displacement ``sum_k a_k A_k`` in mm (root sum of
+    squares). ``basis_mm``: (k, m, 3) fields at the landmarks the fit uses."""
+    A = np.asarray(basis_mm, float)
+    A = A.reshape(len(A), -1)
+    G = A @ A.T
+    G += np.eye(len(G)) * 1e-9 * max(np.trace(G), 1e-12)         # fields that coincide stay solvable
+    return np.linalg.cholesky(G).T
 
 
 def load_mapping(person, path: Path | None = MAPPING_FILE, basis: str = "au") -> Mapping:
-    """The learned mapping of ``path`` if it was learned on this basis (fingerprint), else the
-    library's prototypes (a warning says why). ``person``: a ``tracking.PersonModel`` (its
+    """The learned prototypes of ``path`` if they were learned on this basis (fingerprint), else the
+    library's recipes (a warning says why). ``person``: a ``tracking.PersonModel`` (its
     ``fingerprint`` and ``basis_names``)."""
     if path is None:
         return Mapping(None, "library prototypes (no mapping requested)")
@@ -71,24 +76,27 @@ def load_mapping(person, path: Path | None = MAPPING_FILE, basis: str = "au") ->
         return Mapping(None, f"library prototypes ({path.name} missing)")
     d = json.loads(path.read_text())
     if d.get("basis") != basis or d.get("fingerprint") != person.fingerprint or \
-            tuple(d.get("basis_names", ())) != tuple(person.basis_names):
-        log.warning("track: %s was learned on another emotion basis (fingerprint %s, now %s); emotion weights "
-                    "from the library's prototypes: re-learn it with python pipelines/learn_track_mapping.py",
-                    path.name, d.get("fingerprint"), person.fingerprint)
+            tuple(d.get("basis_names", ())) != tuple(person.basis_names) or "prototypes" not in d:
+        log.warning("track: %s was learned on another emotion basis or by an older tracker (fingerprint %s, "
+                    "now %s); emotion weights from the library's prototypes: re-learn it with "
+                    "python pipelines/learn_track_mapping.py", path.name, d.get("fingerprint"), person.fingerprint)
         return Mapping(None, f"library prototypes ({path.name} is for another basis)")
-    M = np.array([d["matrix"][e] for e in EMOTIONS], float)
     k = len(person.basis_names)
-    if M.ndim != 2 or M.shape[1] not in (k + 1, 2 * k + 1) or np.any(M < 0) or not np.all(np.isfinite(M)):
-        raise ValueError(f"{path}: 'matrix' must be 6 rows of {k + 1} or {2 * k + 1} non-negative numbers")
-    return Mapping(M, f"learned ({path.name}, {d.get('learned_on', '?')})")
+    try:
+        Q = np.array([d["prototypes"][e] for e in EMOTIONS], float).T
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: 'prototypes' must give {k} numbers for each of {', '.join(EMOTIONS)}") from exc
+    if Q.shape != (k, len(EMOTIONS)) or not np.all(np.isfinite(Q)):
+        raise ValueError(f"{path}: 'prototypes' must give {k} finite numbers for each of {', '.join(EMOTIONS)}")
+    return Mapping(Q, f"learned ({path.name}, {d.get('learned_on', '?')})")
 
 
-def learn_mapping(intensities, truth_weights, signed: bool = False) -> np.ndarray:
-    """(6, k + 1) (or (6, 2k + 1) ``signed``) non-negative least squares of each true weight on
-    :func:`features`."""
-    from scipy.optimize import nnls
-
+def learn_mapping(intensities, truth_weights) -> np.ndarray:
+    """(k, 6) prototypes: least squares of the intensities (T, k), relative to the neutral face,
+    on the true weights (T, 6), ``a = W Q^T``; the true weights must show every emotion."""
     A = np.asarray(intensities, float)
     W = _checks.as_array(truth_weights, "truth_weights", (len(A), len(EMOTIONS)))
-    X = features(A, signed)
-    return np.stack([nnls(X, W[:, e])[0] for e in range(len(EMOTIONS))])
+    if np.linalg.matrix_rank(W) < len(EMOTIONS):
+        raise ValueError("learn_mapping: the true weights do not show every emotion independently "
+                         f"(rank {np.linalg.matrix_rank(W)} of {len(EMOTIONS)}); use videos that show all six")
+    return np.linalg.lstsq(W, A, rcond=None)[0].T

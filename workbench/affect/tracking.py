@@ -15,8 +15,7 @@ Per frame (:class:`Tracker`):
    reconstruction's pose. This calibrates where the detector puts each point on this person
    (its bias against the fitted surface, 1-3 px) and it then turns with the head. Without the
    capture image, the first video frame with a face is taken as neutral instead (and says so).
-   (Adding the median offset of the video's first seconds, the person asked to start neutral,
-   measured no better on the dev videos.) The detector's landmarks also slide as the face turns
+   The detector's landmarks also slide as the face turns
    (on the dev videos they turned about 0.78x the true pitch): :func:`pose_gradient` renders the
    textured neutral face turned +-``pose_calibration_deg`` about each camera axis and takes how
    each calibrated point moves per radian; :meth:`PersonModel.landmarks_at` adds that at a rotation.
@@ -35,12 +34,15 @@ Per frame (:class:`Tracker`):
    landmark model (``pose_passes``, each placing the landmarks at the rotation the previous one
    found), the intensities held (fitting them with it too cost clear-frame accuracy on both dev
    videos; the mapping is learned on the plain model's intensities).
-4. **Emotion weights from the intensities**: a 6 x (k + 1) non-negative matrix (``mapping``,
-   :func:`load_mapping`) learned on the dev videos by ``pipelines/learn_track_mapping.py``
-   (``workbench/affect/track_mapping.json``; it names the basis it was learned on by a
-   fingerprint and is ignored, with a warning, when the basis has changed); without one, the
-   library's own EMFACS prototypes: non-negative least squares of the AU intensities on the
-   emotions' AU recipes. Clipped to [0, 1].
+4. **Emotion weights from the intensities** (``mapping``, :func:`load_mapping`): the intensities
+   are taken relative to the person's neutral, their mean over the first ``neutral_frames``
+   frames with a face (the sender starts with a neutral face, as the paper's driver sits down);
+   the weights in [0, 1] are then the bounded least-squares fit of that displacement by six
+   emotion prototypes, compared in millimetres on the landmarks
+   (``affect.emotion_mapping``). The prototypes are learned on the dev videos by
+   ``pipelines/learn_track_mapping.py`` (``workbench/affect/track_mapping.json``; it names the
+   basis it was learned on by a fingerprint and is ignored, with a warning, when the basis has
+   changed); without one, the library's own EMFACS recipes.
 5. **Temporal filter**: a one-euro filter (Casiez et al., CHI 2012) per weight (and, if asked, per
    rotation component), causal; its lag is a fraction of a frame when the signal moves and about
    ``1 / (2 pi min_cutoff_hz)`` when it is still (where it only removes jitter).
@@ -70,7 +72,7 @@ import numpy as np
 
 from workbench import _checks
 from workbench.acquire.landmarks_auto import LandmarkDetector, face_oval
-from workbench.affect.emotion_mapping import EMOTIONS, MAPPING_FILE, Mapping, load_mapping
+from workbench.affect.emotion_mapping import EMOTIONS, MAPPING_FILE, Mapping, displacement_metric, load_mapping
 from workbench.affect.video_source import camera_frames, open_video, read_video_calib, video_frames
 from workbench.camera import Camera
 from workbench.conversions import rodrigues, rotation_vector, scale_K, undistort_px
@@ -122,7 +124,13 @@ class TrackerConfig:
                       videos' neutral frames the mapped weights sum to about 0.55 (each 0.05-0.15,
                       median), which parts the avatar's lips and shows its teeth on a neutral face.
                       0.15: the median over the six emotions of their 90th percentile on the neutral
-                      frames of subject_01 (0.166; subject_02, held out: 0.154)
+                      frames of subject_01 (0.166 with the earlier intensity map, 0.169
+                      with the prototypes; subject_02, held out: 0.154, 0.067)
+    neutral_frames  : the first frames with a face whose mean intensities are the person's neutral
+                      (step 4; 5 = a third of a second at 15 fps, the landmarks' jitter averaged);
+                      0 = the neutral capture's alone. The capture calibrates the landmark model,
+                      but what is left differs per person: on the dev videos, cross-validated,
+                      subject_02's neutral frames read as sad without it
     min_detection_confidence, min_tracking_confidence : MediaPipe's thresholds
     """
 
@@ -142,13 +150,9 @@ class TrackerConfig:
     pose_calibration_deg: float | None = 20.0
     pose_passes: int = 2
     dead_zone: float = 0.15
+    neutral_frames: int = 5
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
-
-    @property
-    def signed(self) -> bool:
-        """Whether intensities may be negative (the mapping then has 2k + 1 inputs)."""
-        return self.min_intensity < 0
 
     def __post_init__(self):
         _checks.check_choice(self.basis, "basis", BASES)
@@ -168,6 +172,8 @@ class TrackerConfig:
             raise ValueError(f"pose_passes must be an integer in [1, 10]; got {self.pose_passes!r}")
         if not (isinstance(self.dead_zone, (int, float)) and 0 <= self.dead_zone < DOMINANT_WEIGHT):
             raise ValueError(f"dead_zone must lie in [0, {DOMINANT_WEIGHT}); got {self.dead_zone!r}")
+        if not (isinstance(self.neutral_frames, int) and 0 <= self.neutral_frames <= 300):
+            raise ValueError(f"neutral_frames must be an integer in [0, 300]; got {self.neutral_frames!r}")
         if self.min_cutoff_hz is not None and not self.min_cutoff_hz > 0:
             raise ValueError(f"min_cutoff_hz must be > 0 or None; got {self.min_cutoff_hz!r}")
         if not self.beta >= 0:
@@ -369,6 +375,16 @@ class FitState:
     residual_px: float = float("nan")
 
 
+def fitted_landmarks(n: int) -> np.ndarray:
+    """Indices of the landmarks the fit uses: all but the face oval (module docstring, step 1)."""
+    return np.setdiff1d(np.arange(n), face_oval())
+
+
+def person_metric(person: PersonModel) -> np.ndarray:
+    """The mapping's metric of the person's fields on the fitted landmarks (``emotion_mapping``)."""
+    return displacement_metric(person.basis_mm[:, fitted_landmarks(len(person.neutral_mm))])
+
+
 def dead_zone(weights, zero_up_to: float) -> np.ndarray:
     """Weights with their noise floor removed: 0 up to ``zero_up_to``, then a linear ramp that
     reaches :data:`DOMINANT_WEIGHT` at itself, unchanged above it (continuous, non-decreasing).
@@ -489,7 +505,8 @@ def pnp_state(person: PersonModel, landmarks_px, K, use, n_basis: int) -> FitSta
 @dataclass
 class TrackFrame:
     """One tracked frame. weights (6,) of :data:`EMOTIONS`; pose_deg (yaw, pitch, roll);
-    R_camera (3, 3); intensities (k,) of the basis before the mapping; residual_px: RMS
+    R_camera (3, 3); intensities (k,) of the basis relative to the person's neutral (what the
+    mapping sees, ``TrackerConfig.neutral_frames``); residual_px: RMS
     reprojection residual of the fit (nan when not found); held: values of an earlier frame;
     rigid_residual_px: median residual of the landmarks no basis field moves by more than
     :data:`RIGID_MM` (the face's proportions, which no expression explains: the identity check)."""
@@ -527,9 +544,11 @@ class Tracker:
         self.image_size = None if image_size is None else tuple(int(x) for x in image_size)
         self.detector = detector or LandmarkDetector(False, self.config.min_detection_confidence,
                                                      self.config.min_tracking_confidence)
-        self.use = np.setdiff1d(np.arange(len(person.neutral_mm)), face_oval())
+        self.use = fitted_landmarks(len(person.neutral_mm))
         moves = np.linalg.norm(person.basis_mm, axis=2).max(0)       # (n,) mm
         self.rigid = self.use[moves[self.use] < RIGID_MM]
+        self.metric = person_metric(person)
+        self._neutral_sum, self._neutral_n = np.zeros(len(person.basis_names)), 0
         self.state: FitState | None = None
         self._filt_w = self._filt_r = None
         if self.config.min_cutoff_hz is not None:
@@ -611,7 +630,8 @@ class Tracker:
             R_out = st.R
         tm["fit"] = time.perf_counter() - t1
         t2 = time.perf_counter()
-        w = self.mapping.weights(self.state.a, self.person.prototypes)
+        a = self._relative(self.state.a)
+        w = self.mapping.weights(a, self.person.prototypes, self.metric)
         rv = rotation_vector(R_out)
         if self._filt_w is not None:
             w = np.clip(self._filt_w(w, t_s), 0.0, 1.0)
@@ -621,10 +641,20 @@ class Tracker:
         R = rodrigues(rv)
         pose = stream_pose_deg(R, self.person.cam_R)
         tm["map_filter"] = time.perf_counter() - t2
-        fr = TrackFrame(idx, float(t_s), True, w, pose, R, self.state.a.copy(), self.state.residual_px, False, tm,
+        fr = TrackFrame(idx, float(t_s), True, w, pose, R, a, self.state.residual_px, False, tm,
                         rigid_residual(self.person, lm, self.K, self.state, self.rigid))
         self._last = fr
         return fr
+
+    def _relative(self, a) -> np.ndarray:
+        """Intensities relative to the person's neutral, the mean of the first
+        ``neutral_frames`` found frames (this one included while they last)."""
+        if self._neutral_n < self.config.neutral_frames:
+            self._neutral_sum += a
+            self._neutral_n += 1
+        if self._neutral_n == 0:
+            return a.copy()
+        return a - self._neutral_sum / self._neutral_n
 
 
 

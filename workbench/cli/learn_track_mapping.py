@@ -4,9 +4,9 @@ Usage::
 
     python pipelines/learn_track_mapping.py [--data ../shared/data/expression_dev] [--work DIR] [--out JSON]
 
-Tracks every dev video without a mapping and without the filter, then fits, per emotion, a
-non-negative least-squares map from the basis intensities (and a constant) to the videos' true
-weights, and writes it to ``workbench/affect/track_mapping.json`` (package data; ``--out``
+Tracks every dev video without a mapping and without the filter, then fits each emotion's
+prototype (the basis intensities, relative to the person's neutral, that the emotion shows at
+weight 1) by least squares of the intensities on the videos' true weights, and writes it to ``workbench/affect/track_mapping.json`` (package data; ``--out``
 elsewhere). The file names the basis it was learned on (a fingerprint of the AU fields of
 ``meshes/emotions.json``): run this again whenever the emotion library changes, the tracker
 then ignores a stale file with a warning. ``measure_track.py`` reports the mapping
@@ -43,12 +43,11 @@ def main(argv=None) -> int:
         A.append(a)
         W.append(mt.read_truth(s)[0][:len(a)])
         names.append(s.name)
-    M = em.learn_mapping(np.concatenate(A), np.concatenate(W), config.signed)
-    mt.write_mapping(args.out, M, person, config.basis, names)
+    Q = em.learn_mapping(np.concatenate(A), np.concatenate(W))
+    mt.write_mapping(args.out, Q, person, config.basis, names)
     for k, e in enumerate(tk.EMOTIONS):
-        names_k = em.feature_names(person.basis_names, config.signed)
-        terms = [f"{M[k, j]:.2f} {n}" for j, n in enumerate(names_k) if M[k, j] >= 0.01]
-        print(f"{e:9s}= " + " + ".join(terms))
+        terms = [f"{Q[j, k]:+.2f} {n}" for j, n in enumerate(person.basis_names) if abs(Q[j, k]) >= 0.05]
+        print(f"{e:9s}= " + " ".join(terms))
     print(f"wrote {args.out}")
     return 0
 

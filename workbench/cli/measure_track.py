@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     for s in subs:
         raw[s.name], persons[s.name] = raw_intensities(s, rdirs[s.name], config)
     truth = {s.name: read_truth(s) for s in subs}
-    mats = {s.name: em.learn_mapping(raw[s.name], truth[s.name][0][:len(raw[s.name])], config.signed) for s in subs}
+    mats = {s.name: em.learn_mapping(raw[s.name], truth[s.name][0][:len(raw[s.name])]) for s in subs}
     tmp = args.work / "mappings"
     tmp.mkdir(parents=True, exist_ok=True)
     report = {}
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
         A = np.concatenate([raw[o.name] for o in others])
         Wt = np.concatenate([truth[o.name][0][:len(raw[o.name])] for o in others])
         cv_path, in_path = tmp / f"cv_for_{s.name}.json", tmp / f"in_{s.name}.json"
-        write_mapping(cv_path, em.learn_mapping(A, Wt, config.signed), persons[s.name], config.basis, [o.name for o in others])
+        write_mapping(cv_path, em.learn_mapping(A, Wt), persons[s.name], config.basis, [o.name for o in others])
         write_mapping(in_path, mats[s.name], persons[s.name], config.basis, [s.name])
         sift = sift_reference_s(io.read_capture(s / "capture"))
         rows = {}
@@ -86,7 +86,8 @@ def main(argv=None) -> int:
             ev["track_over_sift"] = sec / len(frames) / sift
             if mp is not None:
                 m = tk.load_mapping(persons[s.name], mp)
-                unf = np.array([m.weights(a, persons[s.name].prototypes) for a in raw[s.name]])
+                metric = tk.person_metric(persons[s.name])
+                unf = np.array([m.weights(a, persons[s.name].prototypes, metric) for a in raw[s.name]])
                 ev["filter_lag_frames"] = filter_lag_frames([f.weights for f in frames], unf)
             rows[label] = ev
         report[s.name] = {"sift_reference_s": sift, "results": rows}

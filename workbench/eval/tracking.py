@@ -100,7 +100,8 @@ def track(subject: Path, rdir: Path, config, mapping_path):
 
 
 def raw_intensities(subject: Path, rdir: Path, config):
-    """(T, k) basis intensities of the tracker without the mapping and the filter (for learning)."""
+    """(T, k) basis intensities of the tracker, relative to the person's neutral, without the
+    filter (for learning; the mapping does not change them)."""
     import dataclasses
 
     cfg = dataclasses.replace(config, min_cutoff_hz=None)
@@ -108,21 +109,21 @@ def raw_intensities(subject: Path, rdir: Path, config):
     return np.array([f.intensities for f in frames]), person
 
 
-def write_mapping(path: Path, M, person, basis: str, learned_on: list) -> None:
-    from workbench.affect.emotion_mapping import EMOTIONS, feature_names
+def write_mapping(path: Path, Q, person, basis: str, learned_on: list) -> None:
+    """Write prototypes ``Q`` (k, 6) (``emotion_mapping.learn_mapping``) as a mapping file."""
+    from workbench.affect.emotion_mapping import EMOTIONS
 
-    signed = M.shape[1] == 2 * len(person.basis_names) + 1
     io.write_json(path, {
-        "what": "emotion weights = clip(matrix[e] . features, 0, 1) per emotion e, features as 'inputs' names them "
-                "(AU+ / AU- the positive and negative parts of a signed intensity, 1 the offset); intensities of the "
-                "tracker's basis fit (workbench.affect.tracking); learned by non-negative least squares of the dev "
-                "videos' true weights (another expression model: the Surrey Face Model's scan-based blendshapes) "
-                "on the tracked intensities; re-learn with python pipelines/learn_track_mapping.py when "
+        "what": "per emotion, its prototype: the intensities of the tracker's basis (basis_names, workbench.affect."
+                "tracking) that the emotion shows at weight 1, relative to the person's neutral; a frame's weights "
+                "are the bounded least-squares fit of its intensities by the six, in millimetres of the person's "
+                "own fields (workbench.affect.emotion_mapping). Learned by least squares of the tracked "
+                "intensities on the dev videos' true weights (another expression model: the Surrey Face Model's "
+                "scan-based blendshapes); re-learn with python pipelines/learn_track_mapping.py when "
                 "meshes/emotions.json changes (the fingerprint names the basis it was learned on)",
         "basis": basis, "basis_names": list(person.basis_names), "fingerprint": person.fingerprint,
-        "inputs": list(feature_names(person.basis_names, signed)),
         "learned_on": learned_on,
-        "matrix": {e: [round(float(x), 4) for x in M[k]] for k, e in enumerate(EMOTIONS)},
+        "prototypes": {e: [round(float(x), 4) for x in Q[:, k]] for k, e in enumerate(EMOTIONS)},
     })
 
 
