@@ -11,6 +11,7 @@ import pytest
 from workbench.acquire.landmarks_auto import face_oval
 from workbench.affect import emotion_mapping as em
 from workbench.affect import tracking as tk
+from workbench.affect import video_tracking as vt
 from workbench.conversions import rodrigues, rotation_angle_deg, rotation_vector
 from workbench.affect.library import read_fitted_face
 from workbench import telepresence as tp
@@ -199,13 +200,13 @@ def test_stale_mapping_is_ignored_with_a_warning(template_person, tmp_path, capl
     path.write_text(json.dumps({"basis": "au", "basis_names": list(template_person.basis_names),
                                 "fingerprint": "0000", "prototypes": {e: [0.0] * 14 for e in tk.EMOTIONS}}))
     with caplog.at_level(logging.WARNING, logger="workbench"):
-        m = tk.load_mapping(template_person, path)
+        m = em.load_mapping(template_person, path)
     assert m.prototypes is None and "another basis" in m.source
     assert "re-learn" in caplog.text
 
 
 def test_shipped_mapping_matches_the_current_library(template_person):
-    m = tk.load_mapping(template_person, tk.MAPPING_FILE)
+    m = em.load_mapping(template_person, em.MAPPING_FILE)
     assert m.prototypes is not None, ("workbench/affect/track_mapping.json was learned on another emotion basis: "
                                   "python pipelines/learn_track_mapping.py")
 
@@ -264,9 +265,9 @@ def test_rendered_clip_round_trip(sample_recon):
     rec = read_fitted_face(sample_recon[0])
     # the rendered expressions are in this basis; the clip starts with 3 neutral frames
     cfg = tk.TrackerConfig(min_cutoff_hz=None, basis="emotion", neutral_frames=3)
-    person = tk.build_person(rec, cfg, capture_dir=sample_recon[1])
+    person = vt.build_person(rec, cfg, capture_dir=sample_recon[1])
     assert person.calibration.startswith("capture left image")
-    cam = tk.default_camera(rec, sample_recon[1])
+    cam = vt.default_camera(rec, sample_recon[1])
     with tk.Tracker(person, cam.K, cam.dist_coeffs, tk.Mapping(None, "prototypes"), cfg, cam.image_size_px) as tr:
         out = [tr.step(f, i / 15) for i, f in enumerate(frames)]
     assert all(f.found for f in out)
@@ -295,11 +296,11 @@ def test_turn_calibration_follows_the_landmarks_as_the_head_turns(sample_recon):
     frames, truth = render_clip(sample_recon, [(np.zeros(6), p) for p in poses])
     rec = read_fitted_face(sample_recon[0])
     cfg = tk.TrackerConfig(min_cutoff_hz=None, basis="emotion")
-    person = tk.build_person(rec, cfg, capture_dir=sample_recon[1])
+    person = vt.build_person(rec, cfg, capture_dir=sample_recon[1])
     assert person.pose_gradient_mm is not None and "turns: renders" in person.calibration
     assert np.isfinite(person.pose_gradient_mm).all()
     np.testing.assert_array_equal(person.landmarks_at(np.eye(3)), person.landmarks_mm)
-    cam = tk.default_camera(rec, sample_recon[1])
+    cam = vt.default_camera(rec, sample_recon[1])
     use = np.setdiff1d(np.arange(468), face_oval())
     det = LandmarkDetector(static=True)
     est = {False: [], True: []}
@@ -323,8 +324,8 @@ def test_turn_calibration_follows_the_landmarks_as_the_head_turns(sample_recon):
 def test_no_face_frames_hold_the_last_values(sample_recon):
     frames, _ = render_clip(sample_recon, [(np.zeros(6), [5, 0, 0])] * 2)
     rec = read_fitted_face(sample_recon[0])
-    person = tk.build_person(rec, capture_dir=sample_recon[1])
-    cam = tk.default_camera(rec, sample_recon[1])
+    person = vt.build_person(rec, capture_dir=sample_recon[1])
+    cam = vt.default_camera(rec, sample_recon[1])
     blank = np.full_like(frames[0], 128)
     with tk.Tracker(person, cam.K, cam.dist_coeffs, None, None, cam.image_size_px) as tr:
         a, b = tr.step(frames[0], 0.0), tr.step(frames[1], 1 / 15)
@@ -338,8 +339,8 @@ def test_frame_of_another_size_is_refused(sample_recon):
     from workbench.io import CaptureError
 
     rec = read_fitted_face(sample_recon[0])
-    cam = tk.default_camera(rec, sample_recon[1])
-    with tk.Tracker(tk.build_person(rec, capture_dir=sample_recon[1]), cam.K, cam.dist_coeffs, None, None, cam.image_size_px) as tr:
+    cam = vt.default_camera(rec, sample_recon[1])
+    with tk.Tracker(vt.build_person(rec, capture_dir=sample_recon[1]), cam.K, cam.dist_coeffs, None, None, cam.image_size_px) as tr:
         with pytest.raises(CaptureError, match="calibration is for"):
             tr.step(np.zeros((100, 120, 3), np.uint8), 0.0)
 
@@ -356,7 +357,7 @@ def test_dev_videos(dev_data, tmp_path):
 
     s = mt.subjects(data)[0]
     rdir = mt.reconstruction(s, tmp_path)
-    frames, sec, dur, _, _ = mt.track(s, rdir, tk.TrackerConfig(), tk.MAPPING_FILE)
+    frames, sec, dur, _, _ = mt.track(s, rdir, tk.TrackerConfig(), em.MAPPING_FILE)
     ev = mt.evaluate(frames, *mt.read_truth(s))
     # measured 1.99 / 3.80 deg with two turn-calibrated pose passes (2.05 / 3.82 with one, 2.55 / 4.95 without)
     assert ev["rotation_error_deg_median"] < 2.3 and ev["rotation_error_deg_p90"] < 4.3, ev

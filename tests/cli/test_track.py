@@ -154,10 +154,10 @@ def test_telepresence_from_the_video(recon, clip, tmp_path):
 
 
 def test_sender_object_tracks_a_video(recon, clip):
-    from workbench.affect import tracking as tk
+    from workbench.affect import video_tracking as vt
 
     rdir, cap = recon
-    s = tk.Sender(rdir, capture=cap)
+    s = vt.Sender(rdir, capture=cap)
     assert s.fps(clip[0]) == pytest.approx(15.0)
     frames = list(s.frames(clip[0]))
     assert len(frames) == 12 and all(f.found for f in frames)
@@ -169,13 +169,13 @@ def test_tracking_source_says_when_it_read_each_frame(recon, clip):
     after the call began, before the tracking of that frame ended."""
     import time
 
-    from workbench.affect import tracking as tk
+    from workbench.affect import video_tracking as vt
     from workbench import telepresence as tp
 
     rdir, cap = recon
     from workbench.telepresence.sender import TrackingSource
 
-    src = TrackingSource(tk.Sender(rdir, capture=cap), clip[0], tp.StreamConfig())
+    src = TrackingSource(vt.Sender(rdir, capture=cap), clip[0], tp.StreamConfig())
     try:
         for _ in range(3):
             t0 = time.monotonic()

@@ -66,17 +66,14 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from workbench import _checks
 from workbench.acquire.landmarks_auto import LandmarkDetector, face_oval
-from workbench.affect.emotion_mapping import EMOTIONS, MAPPING_FILE, Mapping, displacement_metric, load_mapping
-from workbench.affect.video_source import camera_frames, open_video, read_video_calib, video_frames
+from workbench.affect.emotion_mapping import EMOTIONS, Mapping, displacement_metric
 from workbench.camera import Camera
 from workbench.conversions import rodrigues, rotation_vector, scale_K, undistort_px
-from workbench.types import StageError
 
 log = logging.getLogger("workbench")
 
@@ -745,125 +742,3 @@ class TexturePoints:
         self.px = np.vstack([self.px, new[good].astype(np.float32)])
         self.mm = np.vstack([self.mm, pts])
         self.gray = gray
-
-
-def capture_dir_of(rdir: Path, params: dict) -> Path | None:
-    """The capture folder a reconstruction names (params.json ``capture_dir``, relative to it), or None."""
-    rec = params.get("capture_dir")
-    if not rec:
-        return None
-    cand = Path(rdir) / rec
-    return cand if (cand / "calib.json").is_file() else None
-
-
-def default_camera(rec, capture_dir=None) -> Camera:
-    """The left camera (its capture's calib.json) of a reconstruction (``affect.library.FittedFace``)."""
-    from workbench import io
-
-    cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rec.params.path.parent, rec.params.data)
-    if cdir is None:
-        raise io.CaptureError(f"{rec.name}/params.json: its 'capture_dir' does not lead to a capture folder, so the "
-                              "video camera is unknown: pass --calib CALIB_JSON (image_size, K, dist)",
-                              field="capture_dir")
-    cal = io.read_calibration(cdir / "calib.json")
-    return cal.camera("left", name="reconstruction's left camera (capture calib.json)")
-
-
-def build_person(rec, config: TrackerConfig | None = None, library=None,
-                 capture_dir=None) -> PersonModel:
-    """The person's model of a reconstruction (``affect.library.FittedFace``), landmarks calibrated on the capture's left image (``capture_dir``,
-    default the one params.json names) when it is there (else left for the first video frame;
-    module docstring, step 2)."""
-    from workbench import io
-    from workbench.affect import library as affect
-
-    config = config or TrackerConfig()
-    library = library or affect.load_library(rec.template.variant)
-    if rec.template.n_vertices != 468:
-        raise StageError("track", f"the tracker needs the 'full' template (468 vertices = MediaPipe's landmarks); "
-                         f"this reconstruction uses {rec.template.variant!r} ({rec.template.n_vertices} vertices)")
-    person = person_model(rec.template, library, rec.vertices_cam_mm, rec.sim, config.basis)
-    cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rec.params.path.parent, rec.params.data)
-    if cdir is None:
-        return person
-    if not (cdir / "left.png").is_file() or not (cdir / "calib.json").is_file():
-        raise io.CaptureError(f"{cdir}: not a capture folder (left.png, calib.json)", file=cdir)
-    cal = io.read_calibration(cdir / "calib.json")
-    img = io.read_image_rgb(cdir / "left.png")
-    det = LandmarkDetector(static=True, min_detection_confidence=config.min_detection_confidence)
-    try:
-        lm = det(np.ascontiguousarray(img[:, :, ::-1]))
-        if lm is None:
-            log.warning("track: no face found in the capture's left.png; the first video frame calibrates the "
-                        "landmarks")
-            return person
-        lm = undistort_px(lm, cal.K_left, cal.dist_left)
-        person = person.with_landmarks(calibrate_landmarks(person, lm, cal.K_left), "capture left image (neutral, "
-                                       "reconstruction pose)")
-        tex_path = rec.params.path.parent / "face_texture.png"
-        if config.pose_calibration_deg is None or not tex_path.is_file():
-            return person
-        G = pose_gradient(person, rec.template.faces, rec.template.uvs, io.read_image_rgb(tex_path), cal.K_left,
-                          cal.image_size_px, config.pose_calibration_deg, det)
-    finally:
-        det.close()
-    if G is None:
-        log.warning("track: no face found in a turned render of the avatar; the landmarks are not calibrated for turns")
-        return person
-    return dataclasses.replace(person, pose_gradient_mm=G, calibration=person.calibration + f"; turns: renders "
-                               f"of the avatar at +-{config.pose_calibration_deg:g} deg")
-
-
-def prepare_sender(rdir, calib=None, capture=None, config: TrackerConfig | None = None, mapping_path="default"):
-    """(reconstruction, person, camera, mapping): all the sender needs before its first frame.
-
-    ``calib``: the video camera's JSON (default the reconstruction's left camera); ``capture``:
-    the capture folder (default the one params.json names); ``mapping_path``: "default" (the
-    shipped :data:`MAPPING_FILE` for the AU basis), None (the library's prototypes) or a path."""
-    from workbench.affect.library import read_fitted_face
-
-    config = config or TrackerConfig()
-    rec = read_fitted_face(rdir)
-    camera = read_video_calib(calib) if calib is not None else default_camera(rec, capture)
-    person = build_person(rec, config, capture_dir=capture)
-    if mapping_path == "default":
-        mapping_path = MAPPING_FILE if config.basis == "au" else None   # the shipped map is for "au"
-    return rec, person, camera, load_mapping(person, mapping_path, config.basis)
-
-
-class Sender:
-    """The telepresence sender loop's front half: frames from a video file or a live camera,
-    tracked at the source's own rate (``realtime``: a video is paced to its frame rate, as a
-    camera delivers it). ``frames()`` yields :class:`TrackFrame`; encode each with
-    ``telepresence.quantize(config, f.weights[None], f.pose_deg[None])`` and a ``StreamEncoder``.
-
-    >>> # s = Sender("RECON_DIR"); for f in s.frames("video.mp4"): send(f.weights, f.pose_deg)
-    """
-
-    def __init__(self, rdir, calib=None, capture=None, config: TrackerConfig | None = None, mapping_path="default"):
-        self.config = config or TrackerConfig()
-        self.rec, self.person, self.camera, self.mapping = prepare_sender(rdir, calib, capture, self.config,
-                                                                           mapping_path)
-        self.last_read_monotonic: float | None = None    # time.monotonic() when the last frame was read
-
-    def fps(self, source) -> float:
-        """The frame rate of a video file (a camera: 15, what the stream is set to)."""
-        if isinstance(source, int):
-            return 15.0
-        cap, info = open_video(source)
-        cap.release()
-        return info.fps
-
-    def frames(self, source, realtime: bool = False):
-        """Iterator of TrackFrame over ``source``: a video path or a camera index (int)."""
-        it = camera_frames(source) if isinstance(source, int) else video_frames(source)
-        t_wall = time.monotonic()
-        with Tracker(self.person, self.camera.K, self.camera.dist_coeffs, self.mapping, self.config,
-                     self.camera.image_size_px) as tracker:
-            for _, t_s, img in it:
-                if realtime and not isinstance(source, int):
-                    wait = t_wall + t_s - time.monotonic()
-                    if wait > 0:
-                        time.sleep(wait)
-                self.last_read_monotonic = time.monotonic()   # the frame is in hand: latency starts here
-                yield tracker.step(img, t_s)

@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "expression_dev")
     ap.add_argument("--work", type=Path, default=Path("/tmp/workbench_measure_track"),
                     help="reconstructions of the captures go here (default: %(default)s)")
-    ap.add_argument("--out", type=Path, default=tk.MAPPING_FILE, help="default: %(default)s")
+    ap.add_argument("--out", type=Path, default=em.MAPPING_FILE, help="default: %(default)s")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     config = tk.TrackerConfig()

@@ -85,7 +85,7 @@ def main(argv=None) -> int:
             ev["stages_over_real_time"] = {k: v / dur for k, v in stages.items()}
             ev["track_over_sift"] = sec / len(frames) / sift
             if mp is not None:
-                m = tk.load_mapping(persons[s.name], mp)
+                m = em.load_mapping(persons[s.name], mp)
                 metric = tk.person_metric(persons[s.name])
                 unf = np.array([m.weights(a, persons[s.name].prototypes, metric) for a in raw[s.name]])
                 ev["filter_lag_frames"] = filter_lag_frames([f.weights for f in frames], unf)

@@ -124,7 +124,7 @@ def track_sender(rdir: Path, video: Path, calib: Path | None, capture: Path | No
     from workbench.affect import video_tracking as vt
 
     config = tk.TrackerConfig()
-    rec, person, camera, mapping = tk.prepare_sender(rdir, calib, capture, config)
+    rec, person, camera, mapping = vt.prepare_sender(rdir, calib, capture, config)
     res = vt.track_video(video, rec, person, camera, config, mapping, keep_all=True)
     warnings = vt.check_result(video, res, vt.eye_distance_px(person, camera.K))
     for w in warnings:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
-from workbench.affect.tracking import Sender
+from workbench.affect.video_tracking import Sender
 from workbench.telepresence.stream import StreamConfig, quantize
 
 __all__ = ["TrackingSource", "tracking_source"]
