@@ -63,6 +63,7 @@ def test_track_writes_json_and_html(recon, clip, tmp_path):
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-5)
     assert abs(f["pose_deg"]["yaw"] - 6.0) < 4.0          # the clip turns 6 deg there
     assert doc["found_frames"] == 12 and doc["warnings"] == []
+    assert "first 5 frames" in doc["method"]["neutral_reference"]
     page = (out / "track.html").read_text()
     assert "Emotion weights" in page and "filmstrip.png" in page and "fraction of real time" in page
     assert (out / "filmstrip.png").stat().st_size > 10_000

@@ -158,7 +158,10 @@ def track_document(video: Path, rec, person, camera, config, mapping, res: dict,
                    "filter": ("none" if config.min_cutoff_hz is None else
                               f"one-euro on the weights, min cutoff {config.min_cutoff_hz} Hz, beta {config.beta}"
                               + ("; and on the rotation" if config.filter_pose else "; rotation unfiltered")),
-                   "dead_zone": config.dead_zone},
+                   "dead_zone": config.dead_zone,
+                   "neutral_reference": (f"the mean intensities of the first {config.neutral_frames} frames with a face "
+                                         "(the sender is taken to start with a neutral face)" if config.neutral_frames
+                                         else "the neutral capture's calibration alone")},
         "found_frames": int(sum(found)), "found_fraction": sum(found) / n,
         "residual_px_median": float(np.median([f.residual_px for f in frames if f.found])),
         "rigid_residual_px_median": float(np.median([f.rigid_residual_px for f in frames if f.found])),
