@@ -32,8 +32,8 @@ Per frame (:class:`Tracker`):
    when found) join the pose term: they follow the skin, where MediaPipe's landmarks lag a turn.
    With a turn calibration, the reported rotation comes from pose-only fits with the turned
    landmark model (``pose_passes``, each placing the landmarks at the rotation the previous one
-   found), the intensities held (fitting them with it too cost clear-frame accuracy on both dev
-   videos; the mapping is learned on the plain model's intensities).
+   found), the intensities held (fitting them with it too cost accuracy or correlation on the dev
+   videos, README; the mapping is learned on the plain model's intensities).
 4. **Emotion weights from the intensities** (``mapping``, :func:`load_mapping`): the intensities
    are taken relative to the person's neutral, their mean over the first ``neutral_frames``
    frames with a face (the sender starts with a neutral face, as the paper's driver sits down);
