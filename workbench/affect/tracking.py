@@ -214,6 +214,11 @@ class PersonModel:
     def centre_mm(self) -> np.ndarray:
         return self.neutral_mm.mean(0)
 
+    @property
+    def motion_mm(self) -> np.ndarray:
+        """(n,) the furthest any basis field at intensity 1 moves each vertex, mm."""
+        return np.linalg.norm(self.basis_mm, axis=2).max(0)
+
     def with_landmarks(self, landmarks_mm, calibration: str) -> "PersonModel":
         return dataclasses.replace(self, landmarks_mm=np.asarray(landmarks_mm, float), calibration=calibration)
 
@@ -542,8 +547,7 @@ class Tracker:
         self.detector = detector or LandmarkDetector(False, self.config.min_detection_confidence,
                                                      self.config.min_tracking_confidence)
         self.use = fitted_landmarks(len(person.neutral_mm))
-        moves = np.linalg.norm(person.basis_mm, axis=2).max(0)       # (n,) mm
-        self.rigid = self.use[moves[self.use] < RIGID_MM]
+        self.rigid = self.use[person.motion_mm[self.use] < RIGID_MM]
         self.metric = person_metric(person)
         self._neutral_sum, self._neutral_n = np.zeros(len(person.basis_names)), 0
         self.state: FitState | None = None
@@ -654,8 +658,6 @@ class Tracker:
         return a - self._neutral_sum / self._neutral_n
 
 
-
-
 class TexturePoints:
     """Texture points on the face's rigid part (where no basis field moves the surface by more
     than 0.3 mm), tracked frame to frame by pyramidal Lucas-Kanade with a forward-backward check
@@ -669,8 +671,7 @@ class TexturePoints:
 
         self.person, self.K, self.dist, self.min_points = person, np.asarray(K, float), dist, int(min_points)
         faces = np.asarray(load_template(person.template_variant).faces)
-        moves = np.linalg.norm(person.basis_mm, axis=2).max(0)       # (n,) mm
-        self.rigid_faces = faces[(moves[faces] < 0.3).all(1)]
+        self.rigid_faces = faces[(person.motion_mm[faces] < 0.3).all(1)]
         self.faces = faces
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(person.neutral_mm.astype(np.float32)),

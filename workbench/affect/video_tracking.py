@@ -190,8 +190,6 @@ def capture_dir_of(rdir: Path, params: dict) -> Path | None:
 
 def default_camera(rec, capture_dir=None) -> Camera:
     """The left camera (its capture's calib.json) of a reconstruction (``affect.library.FittedFace``)."""
-    from workbench import io
-
     cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rec.params.path.parent, rec.params.data)
     if cdir is None:
         raise io.CaptureError(f"{rec.name}/params.json: its 'capture_dir' does not lead to a capture folder, so the "
@@ -206,7 +204,6 @@ def build_person(rec, config: TrackerConfig | None = None, library=None,
     """The person's model of a reconstruction (``affect.library.FittedFace``), landmarks calibrated on the capture's left image (``capture_dir``,
     default the one params.json names) when it is there (else left for the first video frame;
     module docstring, step 2)."""
-    from workbench import io
     from workbench.affect import library as affect
 
     config = config or TrackerConfig()

@@ -78,6 +78,7 @@ def main(argv=None) -> int:
         write_mapping(in_path, mats[s.name], persons[s.name], config.basis, [s.name])
         sift = sift_reference_s(io.read_capture(s / "capture"))
         rows = {}
+        metric = tk.person_metric(persons[s.name])
         for label, mp in (("cross-validated", cv_path), ("in-sample", in_path), ("prototypes (nothing learned)", None)):
             frames, sec, dur, stages, _ = track(s, rdirs[s.name], config, mp)
             ev = evaluate(frames, *truth[s.name])
@@ -86,7 +87,6 @@ def main(argv=None) -> int:
             ev["track_over_sift"] = sec / len(frames) / sift
             if mp is not None:
                 m = em.load_mapping(persons[s.name], mp)
-                metric = tk.person_metric(persons[s.name])
                 unf = np.array([m.weights(a, persons[s.name].prototypes, metric) for a in raw[s.name]])
                 ev["filter_lag_frames"] = filter_lag_frames([f.weights for f in frames], unf)
             rows[label] = ev
