@@ -268,7 +268,7 @@ def _png_data_url_to_rgb(url: str) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-class _PageInBrowser:
+class PageInBrowser:
     """A local page server and a headless Chromium with a throw-away profile; closed together."""
 
     def __init__(self, prefix: str, width: int, height: int):
@@ -294,7 +294,7 @@ class _PageInBrowser:
         self.close()
 
 
-class GltfViewer(_PageInBrowser):
+class GltfViewer(PageInBrowser):
     """three.js GLTFLoader in headless Chromium: ``shots(glb_path, targets, yaws)`` -> {(target, yaw): RGB}."""
 
     def __init__(self, width: int = 480, height: int = 480):
@@ -319,7 +319,7 @@ class GltfViewer(_PageInBrowser):
 
 
 
-class TelepresenceViewer(_PageInBrowser):
+class TelepresenceViewer(PageInBrowser):
     """The project's telepresence receiver page (offline mode) in headless Chromium.
 
     ``shots(template, face_mm, texture, emotions, yaws)`` encodes the avatar package once and, per

@@ -19,7 +19,7 @@ import numpy as np
 
 from workbench.types import StageError
 
-from .browser import REPO, _PageInBrowser, chromium_path
+from .browser import REPO, PageInBrowser, chromium_path
 
 PACKAGE_DIR = REPO / "tools" / "face-api" / "node_modules" / "@vladmandic" / "face-api"
 INSTALL_HINT = "npm ci --prefix tools/face-api"
@@ -58,7 +58,7 @@ def check_available() -> None:
         raise StageError("second classifier", f"face-api is not installed: {INSTALL_HINT}")
 
 
-class FaceApiClassifier(_PageInBrowser):
+class FaceApiClassifier(PageInBrowser):
     """``classify(rgb_crop) -> {our class: probability}`` (the seven of ``measure.CLASSES``)."""
 
     def __init__(self):
@@ -87,9 +87,4 @@ class FaceApiClassifier(_PageInBrowser):
         return {CLASS_OF[k]: float(raw[k]) for k in CLASS_OF}
 
 
-def package_version() -> str | None:
-    p = PACKAGE_DIR / "package.json"
-    return json.loads(p.read_text()).get("version") if p.is_file() else None
-
-
-__all__ = ["FaceApiClassifier", "check_available", "package_version", "CLASS_OF", "MODEL", "INSTALL_HINT"]
+__all__ = ["FaceApiClassifier", "check_available", "CLASS_OF", "MODEL", "INSTALL_HINT"]
