@@ -195,6 +195,50 @@ def test_fit_bounds_hold(template_person):
     assert rotation_angle_deg(st.R, np.eye(3)) < 0.5
 
 
+def _speckle(seed=0):
+    """(480, 640, 3) uint8: a blurred noise image, corners everywhere for goodFeaturesToTrack."""
+    import cv2
+
+    g = np.random.default_rng(seed).integers(0, 256, (480, 640)).astype(np.uint8)
+    g = cv2.GaussianBlur(g, (0, 0), 1.5)
+    return np.repeat(g[:, :, None], 3, axis=2)
+
+
+@pytest.mark.parametrize("region", ["face", "rigid"])
+def test_texture_points_are_material_points_of_the_deformed_face(template_person, region):
+    p = template_person
+    names = list(p.basis_names)
+    a = np.zeros(len(names))
+    a[names.index("AU12")], a[names.index("AU26")] = 0.8, 0.6
+    state = tk.FitState(_rot([0.1, 1, 0], 12.0), np.array([3.0, -2.0, 15.0]), a)
+    pts = tk.TexturePoints(p, K, np.zeros(5), min_points=40, region=region, max_points=150)
+    img = _speckle()
+    pts.refresh(img, state)
+    assert len(pts.px) >= 40
+    # each point, at the state's expression and pose, projects where it was seen
+    mm, A = pts.points()
+    c = p.centre_mm
+    X = (mm + np.tensordot(a, A, 1) - c) @ state.R.T + c + state.T
+    x = X @ K.T
+    np.testing.assert_allclose(x[:, :2] / x[:, 2:], pts.px, atol=0.02)
+    move = np.linalg.norm(A, axis=2).max(0)
+    if region == "rigid":
+        assert move.max() < 0.3
+    else:
+        assert move.max() > 2.0          # some lie where the smile and the open jaw move the skin
+    # the same image again: LK keeps every point where it was, with its fields
+    mm2, px2, A2 = pts.track(img)
+    np.testing.assert_allclose(px2, pts.px, atol=0.05)
+    assert A2.shape == (len(names), len(px2), 3)
+
+
+def test_config_rejects_a_bad_feature_region():
+    with pytest.raises(ValueError, match="feature_region"):
+        tk.TrackerConfig(feature_region="cheeks")
+    with pytest.raises(ValueError, match="min_features and max_features"):
+        tk.TrackerConfig(min_features=200, max_features=100)
+
+
 def test_stale_mapping_is_ignored_with_a_warning(template_person, tmp_path, caplog):
     path = tmp_path / "m.json"
     path.write_text(json.dumps({"basis": "au", "basis_names": list(template_person.basis_names),

@@ -27,9 +27,10 @@ Per frame (:class:`Tracker`):
    face centre. Gauss-Newton on the reprojection error in pixels with Huber weights (IRLS,
    ``huber_px``), the intensities bounded to ``[0, max_intensity]`` in each step
    (``scipy.optimize.lsq_linear``), a small ridge toward neutral; started from the last frame,
-   or from PnP (``cv2.solvePnP``) when the face is (re)found. Texture points on the face's rigid
-   part (:class:`TexturePoints`: tracked frame to frame by Lucas-Kanade, put on the fitted face
-   when found) join the pose term: they follow the skin, where MediaPipe's landmarks lag a turn.
+   or from PnP (``cv2.solvePnP``) when the face is (re)found. Texture points on the face
+   (:class:`TexturePoints`: tracked frame to frame by Lucas-Kanade, put on the fitted face when
+   found, then moving with the basis fields at the point of the surface where they lie) join the
+   fit: they follow the skin, where MediaPipe's landmarks lag a turn and smooth small motions.
    With a turn calibration, the reported rotation comes from pose-only fits with the turned
    landmark model (``pose_passes``, each placing the landmarks at the rotation the previous one
    found), the intensities held (fitting them with it too cost accuracy or correlation on the dev
@@ -96,10 +97,17 @@ class TrackerConfig:
     iterations      : Gauss-Newton steps per frame (warm-started from the last frame)
     ridge           : weight of the pull of each intensity toward 0, per unit intensity, in px^2
     max_intensity   : upper bound of an intensity (1 = the library's documented magnitude)
-    features        : also track texture points on the face's rigid part (pyramidal Lucas-Kanade,
-                      forward-backward checked) and fit the pose to them with the landmarks
+    features        : also track texture points on the face (:class:`TexturePoints`: pyramidal
+                      Lucas-Kanade, forward-backward checked) and fit pose and expression to them
+                      with the landmarks
     feature_weight  : weight of a texture point's residual against a landmark's
-    min_features    : fewer live points than this: detect new ones
+    feature_region  : "face": points anywhere on the face, each moving with the basis fields where
+                      it lies (the skin's own motion, which MediaPipe's landmarks smooth away); on the
+                      dev videos, cross-validated, the correlation median rose from 0.80 / 0.84
+                      ("rigid") to 0.90 / 0.92 (fear 0.76 / 0.70 -> 0.93 / 0.90), the clear-frame
+                      accuracy moved from 68 / 74 % to 76 / 68 %; "rigid": only where no field moves
+                      the surface (points for the pose alone, as before)
+    min_features, max_features : fewer live points than min_features: detect new ones, up to max_features
     min_intensity   : lower bound (< 0 lets an AU act in reverse, e.g. lips pressed = AU26 < 0,
                       brows drawn down = AU1 < 0; the mapping then sees the positive and negative
                       parts apart). -0.5: the scanned model's sad, fear and anger move the face in
@@ -139,6 +147,8 @@ class TrackerConfig:
     min_intensity: float = -0.5
     features: bool = True
     feature_weight: float = 1.0
+    feature_region: str = "face"
+    max_features: int = 150
     min_features: int = 40
     min_cutoff_hz: float | None = 1.5
     beta: float = 0.5
@@ -153,6 +163,11 @@ class TrackerConfig:
 
     def __post_init__(self):
         _checks.check_choice(self.basis, "basis", BASES)
+        _checks.check_choice(self.feature_region, "feature_region", ("face", "rigid"))
+        if not (isinstance(self.min_features, int) and isinstance(self.max_features, int)
+                and 6 <= self.min_features <= self.max_features <= 2000):
+            raise ValueError(f"min_features and max_features must be integers with 6 <= min_features <= max_features "
+                             f"<= 2000; got {self.min_features!r}, {self.max_features!r}")
         for name in ("huber_px", "max_intensity", "d_cutoff_hz"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -407,11 +422,13 @@ def _project(X, K):
 
 
 def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config: TrackerConfig,
-              fit_expression: bool = True, points_mm=None, points_px=None, turned: bool = False) -> FitState:
+              fit_expression: bool = True, points_mm=None, points_px=None, points_basis=None,
+              turned: bool = False) -> FitState:
     """Gauss-Newton with Huber IRLS weights and bounded intensities (module docstring, step 3).
 
-    ``points_mm`` (p, 3) head-frame points that do not move with the expression, seen at
-    ``points_px`` (p, 2) undistorted px (the texture points), weighted ``config.feature_weight``.
+    ``points_mm`` (p, 3) head-frame points of the neutral face seen at ``points_px`` (p, 2)
+    undistorted px (the texture points), weighted ``config.feature_weight``; ``points_basis``
+    (k, p, 3) the basis fields at them (None: they do not move with the expression).
     ``turned``: the landmark model as the head's turn moves it (:meth:`PersonModel.landmarks_at`
     at the starting rotation), else the one of the reconstruction's pose."""
     from scipy.optimize import lsq_linear
@@ -424,7 +441,8 @@ def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config
     pw = np.ones(m_lm)
     if points_mm is not None and len(points_mm):
         B = np.vstack([B, points_mm])
-        A = np.concatenate([A, np.zeros((A.shape[0], len(points_mm), 3))], axis=1)
+        Ap = np.zeros((A.shape[0], len(points_mm), 3)) if points_basis is None else points_basis
+        A = np.concatenate([A, Ap], axis=1)
         l = np.vstack([l, points_px])
         pw = np.r_[pw, np.full(len(points_mm), config.feature_weight)]
     c = person.centre_mm
@@ -613,10 +631,11 @@ class Tracker:
         if self.state is None:
             self.state = pnp_state(self.person, lm, self.K, self.use, k)
             self.state = fit_frame(self.person, lm, self.K, self.state, self.use, self.config, fit_expression=False)
-        pts = (None, None)
+        pts = (None, None, None)
         if self.config.features:
             if self._feat is None:
-                self._feat = TexturePoints(self.person, self.K, self.dist, self.config.min_features)
+                self._feat = TexturePoints(self.person, self.K, self.dist, self.config.min_features,
+                                           self.config.feature_region, self.config.max_features)
             pts = self._feat.track(img)
         self.state = fit_frame(self.person, lm, self.K, self.state, self.use, self.config, True, *pts)
         if self.config.features:
@@ -659,71 +678,92 @@ class Tracker:
 
 
 class TexturePoints:
-    """Texture points on the face's rigid part (where no basis field moves the surface by more
-    than 0.3 mm), tracked frame to frame by pyramidal Lucas-Kanade with a forward-backward check
-    (0.5 px); each is put on the fitted face (a ray cast into the posed mesh) when detected, so it
-    is a head-frame point from then on."""
+    """Texture points on the face, tracked frame to frame by pyramidal Lucas-Kanade with a
+    forward-backward check (0.5 px). Each is put on the fitted face when detected (a ray cast into
+    the face posed and deformed as the fit found it) and is a material point of the surface from
+    then on, its triangle and barycentric coordinates: it moves with the basis fields as the skin
+    does. ``region``: "face" (every triangle) or "rigid" (where no basis field moves the surface
+    by more than 0.3 mm: points for the pose alone)."""
 
-    def __init__(self, person: PersonModel, K, dist, min_points: int = 40):
+    REGIONS = ("face", "rigid")
+
+    def __init__(self, person: PersonModel, K, dist, min_points: int = 40, region: str = "face",
+                 max_points: int = 150):
         import open3d as o3d
 
         from workbench.template import load_template
 
-        self.person, self.K, self.dist, self.min_points = person, np.asarray(K, float), dist, int(min_points)
-        faces = np.asarray(load_template(person.template_variant).faces)
-        self.rigid_faces = faces[(person.motion_mm[faces] < 0.3).all(1)]
-        self.faces = faces
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(person.neutral_mm.astype(np.float32)),
-                                 o3d.core.Tensor(faces.astype(np.uint32)))
+        _checks.check_choice(region, "feature_region", self.REGIONS)
+        self.person, self.K, self.dist = person, np.asarray(K, float), dist
+        self.min_points, self.max_points = int(min_points), int(max_points)
+        self.faces = np.asarray(load_template(person.template_variant).faces)
+        rigid = (person.motion_mm[self.faces] < 0.3).all(1)
+        self.seed_faces = self.faces[rigid] if region == "rigid" else self.faces
         self._o3d = o3d
         self.reset()
 
     def reset(self) -> None:
         self.gray = None
         self.px = np.zeros((0, 2), np.float32)       # raw (distorted) px, as LK sees them
-        self.mm = np.zeros((0, 3))
+        self.tri = np.zeros(0, np.int64)
+        self.bary = np.zeros((0, 3))
+
+    def _at_points(self, V) -> np.ndarray:
+        """(p, 3) per-vertex vectors ``V`` (n, 3) at the points."""
+        return np.einsum("pj,pjd->pd", self.bary, V[self.faces[self.tri]])
+
+    def points(self):
+        """(the points on the neutral face (p, 3), the basis fields at them (k, p, 3)), head frame, mm."""
+        A = np.stack([self._at_points(b) for b in self.person.basis_mm]) if len(self.tri) else \
+            np.zeros((len(self.person.basis_mm), 0, 3))
+        return self._at_points(self.person.neutral_mm), A
+
+    def _keep(self, ok) -> None:
+        self.px, self.tri, self.bary = self.px[ok], self.tri[ok], self.bary[ok]
 
     def track(self, bgr):
-        """(head-frame points (p, 3), undistorted px (p, 2)) of the points found in this frame."""
+        """(neutral points (p, 3), undistorted px (p, 2), fields (k, p, 3)) of the points found in this
+        frame, or three None."""
         import cv2
 
         gray = cv2.cvtColor(np.asarray(bgr), cv2.COLOR_BGR2GRAY)
         if self.gray is None or len(self.px) == 0:
             self.gray = gray
-            return None, None
+            return None, None, None
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.gray, gray, self.px.reshape(-1, 1, 2), None, winSize=(15, 15),
                                               maxLevel=2)
         p0, st0, _ = cv2.calcOpticalFlowPyrLK(gray, self.gray, p1, None, winSize=(15, 15), maxLevel=2)
         fb = np.linalg.norm(p0.reshape(-1, 2) - self.px, axis=1)
-        ok = (st1.ravel() == 1) & (st0.ravel() == 1) & (fb < 0.5)
-        self.px, self.mm, self.gray = p1.reshape(-1, 2)[ok], self.mm[ok], gray
+        self.px = p1.reshape(-1, 2)
+        self._keep((st1.ravel() == 1) & (st0.ravel() == 1) & (fb < 0.5))
+        self.gray = gray
         if len(self.px) < 6:
-            return None, None
-        return self.mm, undistort_px(self.px, self.K, self.dist)
+            return None, None, None
+        mm, A = self.points()
+        return mm, undistort_px(self.px, self.K, self.dist), A
 
     def refresh(self, bgr, state: FitState) -> None:
         """Drop points the fit rejects (> 3 px off) and detect new ones when too few are left."""
         import cv2
 
         c = self.person.centre_mm
+        shape = self.person.neutral_mm + np.tensordot(state.a, self.person.basis_mm, 1)
         if len(self.px):
-            X = (self.mm - c) @ state.R.T + c + state.T
+            mm, A = self.points()
+            X = (mm + np.tensordot(state.a, A, 1) - c) @ state.R.T + c + state.T
             r = np.linalg.norm(_project(X, self.K) - undistort_px(self.px, self.K, self.dist), axis=1)
-            keep = r < 3.0
-            self.px, self.mm = self.px[keep], self.mm[keep]
+            self._keep(r < 3.0)
         if len(self.px) >= self.min_points:
             return
         gray = self.gray if self.gray is not None else cv2.cvtColor(np.asarray(bgr), cv2.COLOR_BGR2GRAY)
-        V = (self.person.neutral_mm - c) @ state.R.T + c + state.T
-        uv = _project(V, self.K)
+        uv = _project((shape - c) @ state.R.T + c + state.T, self.K)
         mask = np.zeros(gray.shape, np.uint8)
-        for f in self.rigid_faces:
+        for f in self.seed_faces:
             cv2.fillConvexPoly(mask, np.round(uv[f]).astype(np.int32), 255)
         mask = cv2.erode(mask, np.ones((5, 5), np.uint8))
         for p in self.px:
             cv2.circle(mask, (int(p[0]), int(p[1])), 6, 0, -1)
-        new = cv2.goodFeaturesToTrack(gray, 150, 0.01, 6, mask=mask, blockSize=5)
+        new = cv2.goodFeaturesToTrack(gray, self.max_points, 0.01, 6, mask=mask, blockSize=5)
         if new is None:
             return
         new = new.reshape(-1, 2)
@@ -733,13 +773,15 @@ class TexturePoints:
         # rays in the head frame: X_head = R^T (X - c - T) + c
         o = state.R.T @ (-c - state.T) + c
         dh = d @ state.R
-        rays = np.c_[np.tile(o, (len(dh), 1)), dh].astype(np.float32)
-        hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))
-        t = hit["t_hit"].numpy()
-        good = np.isfinite(t)
+        o3d = self._o3d
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(shape.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32)))
+        hit = scene.cast_rays(o3d.core.Tensor(np.c_[np.tile(o, (len(dh), 1)), dh].astype(np.float32)))
+        good = np.isfinite(hit["t_hit"].numpy())
         if not good.any():
             return
-        pts = o + dh[good] * t[good, None]
+        uvb = hit["primitive_uvs"].numpy()[good].astype(float)      # weights of the 2nd and 3rd corner
         self.px = np.vstack([self.px, new[good].astype(np.float32)])
-        self.mm = np.vstack([self.mm, pts])
+        self.tri = np.r_[self.tri, hit["primitive_ids"].numpy()[good].astype(np.int64)]
+        self.bary = np.vstack([self.bary, np.c_[1.0 - uvb.sum(1), uvb]])
         self.gray = gray
