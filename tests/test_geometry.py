@@ -66,3 +66,24 @@ def test_open3d_round_trip_and_rejects(template):
         g.as_arrays((v[:3], f))
     with pytest.raises(TypeError, match="TriangleMesh or a"):
         g.as_arrays(v)
+
+
+def _groove(depth_mm, n=41, sigma=1.5):
+    x, y = np.meshgrid(np.linspace(-10, 10, n), np.linspace(-10, 10, n))
+    z = -depth_mm * np.exp(-x ** 2 / (2 * sigma ** 2))
+    V = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    F = [[i * n + j, i * n + j + 1, (i + 1) * n + j + 1] for i in range(n - 1) for j in range(n - 1)]
+    F += [[i * n + j, (i + 1) * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)]
+    return V, np.array(F), (n // 2) * n + n // 2
+
+
+def test_ambient_occlusion_open_plane_and_grooves():
+    pytest.importorskip("open3d")
+    V, F, c = _groove(0.0)
+    assert g.ambient_occlusion(V, F, 64)[c] == 1.0
+    bottoms = [g.ambient_occlusion(*_groove(h)[:2], 128)[c] for h in (1.0, 2.0, 4.0)]
+    # a Gaussian groove of depth h and width 1.5 mm: walls of slope about 0.4 h at the bottom
+    assert bottoms[0] > bottoms[1] > bottoms[2]
+    assert 0.9 < bottoms[0] < 0.97 and 0.7 < bottoms[1] < 0.86 and bottoms[2] < 0.65
+    with pytest.raises(ValueError, match="n_rays"):
+        g.ambient_occlusion(V, F, 0)

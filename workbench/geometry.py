@@ -126,6 +126,41 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
+def ambient_occlusion(vertices: np.ndarray, faces: np.ndarray, n_rays: int = 64, max_distance_mm: float = 20.0,
+                      seed: int = 0) -> np.ndarray:
+    """(n,) the unoccluded fraction of each vertex's cosine-weighted hemisphere (1 = open sky).
+
+    Rays from each vertex (lifted 0.01 mm along its normal) in ``n_rays`` cosine-distributed
+    directions about the normal (the same directions for every vertex, rotated into its frame),
+    tested against the mesh itself with Open3D's ray casting up to ``max_distance_mm``: the light a
+    vertex receives from a uniform sky, which is how a viewer lit by an environment alone shades a
+    groove. Vertices without a normal (unused) get 1."""
+    import open3d as o3d
+
+    v = _checks.as_array(vertices, "vertices", (-1, 3))
+    f = _checks.as_array(faces, "faces", (-1, 3), np.int64)
+    if not (isinstance(n_rays, int) and n_rays >= 1):
+        raise ValueError(f"n_rays must be a positive integer; got {n_rays!r}")
+    nrm = vertex_normals(v, f)
+    rng = np.random.default_rng(seed)
+    u1, u2 = rng.random(n_rays), rng.random(n_rays)
+    r, phi = np.sqrt(u1), 2.0 * np.pi * u2                        # Malley's method: cosine-weighted
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1.0 - u1)], 1)       # (r, 3), z = normal
+    helper = np.where(np.abs(nrm[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t1 = cross_rows(nrm, helper)
+    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-12)
+    t2 = cross_rows(nrm, t1)
+    dirs = (local[None, :, 0:1] * t1[:, None] + local[None, :, 1:2] * t2[:, None]
+            + local[None, :, 2:3] * nrm[:, None])                 # (n, r, 3)
+    orig = np.repeat((v + 0.01 * nrm)[:, None], n_rays, axis=1)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    rays = np.concatenate([orig, dirs], axis=2).reshape(-1, 6).astype(np.float32)
+    hit = scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=float(max_distance_mm)).numpy()
+    open_frac = 1.0 - hit.reshape(len(v), n_rays).mean(1)
+    return np.where(np.linalg.norm(nrm, axis=1) > 0, open_frac, 1.0)
+
+
 # ----------------------------------------------------------------------------- similarity
 
 

@@ -161,6 +161,18 @@ def test_rejects_bad_input(kwargs, match):
         gltf.glb_bytes(args.pop("vertices"), args.pop("faces"), **args)
 
 
+@pytest.mark.parametrize("shading, match", [
+    ({"frown": np.zeros(4)}, "names no morph target"),
+    ({"smile": np.full(4, 0.2)}, r"must lie in \[-1, 0\]"),
+    ({"smile": np.zeros(3)}, "morph_shading"),
+])
+def test_morph_shading_is_checked(shading, match):
+    v = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [10, 10, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2]])
+    with pytest.raises(ValueError, match=match):
+        gltf.glb_bytes(v, f, morph_targets={"smile": v + [0, 0, 1]}, morph_shading=shading)
+
+
 def test_parse_rejects_non_glb():
     with pytest.raises(ValueError, match="GLB 2.0 header"):
         gltf.parse_glb(b"not a glb file at all.....")
@@ -198,9 +210,20 @@ def test_displayed_avatar_glb_validates_with_morph_normals(tmp_path, template):
     targets = {e: st.frame(template.vertices_mm + lib.displacement_mm(e), dm.folds_for(lib.emotions[e]))
                for e in ("happy", "anger", "surprise")}
     path = tmp_path / "display.glb"
+    shading = avatar.crease_shading(dm, st.vertices_mm, targets)
     gltf.write_glb(path, st.vertices_mm, dm.faces, uvs=dm.uvs, texture_rgb=avatar.paint_palette(texture()),
-                   morph_targets=targets, uv_origin="top-left")
+                   morph_targets=targets, uv_origin="top-left", morph_shading=shading)
     g = gltf.read_glb(path)
+    # the folds' grooves darken for environment-lit viewers: anger between the brows, happy beside
+    # the nose and mouth; the mouth interior and eyes keep their painted colours
+    v0 = st.vertices_mm
+    for e in targets:
+        np.testing.assert_allclose(g["morph_shading"][e], shading[e], atol=1e-6)
+        assert shading[e][dm.n_face:].max() == 0 and shading[e][dm.n_face:].min() == 0
+    brows = (np.abs(v0[:, 0]) < 8) & (v0[:, 1] > 45) & (np.arange(len(v0)) < dm.n_face)
+    cheeks = (np.abs(v0[:, 0]) > 15) & (np.abs(v0[:, 0]) < 45) & (v0[:, 1] < 0) & (np.arange(len(v0)) < dm.n_face)
+    assert shading["anger"][brows].min() < -0.1 and shading["happy"][brows].min() > -0.05
+    assert shading["happy"][cheeks].min() < -0.1
     assert g["vertices"].shape == (dm.n_vertices, 3) and len(g["faces"]) == len(dm.faces)
     for e in targets:
         dn = np.linalg.norm(g["morph_normal_deltas"][e], axis=1)

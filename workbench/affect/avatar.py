@@ -41,7 +41,9 @@ telepresence receiver derives it at no bandwidth), is:
   crow's feet; the roll 0.9 mm out), Gaussian cross-sections 1.3-2.2 mm wide; deeper than resting wrinkles so that they show at the receiver's display
   sizes, where a shallower groove on the 2-3 mm refined mesh hardly changes the shading (at
   1.6, 2.0 and 1.5 mm the smile's fold, the frown and the nose wrinkle hardly showed in the
-  project's renders at 256 px; under three.js's soft environment light they still show little).
+  project's renders at 256 px; under three.js's soft environment light they still show little,
+  so :func:`crease_shading` darkens them there too: each skin vertex's loss of sky against the
+  neutral's, as ``avatar.glb``'s colour morph targets).
 * **Texture**: the face texture with a palette strip painted into its top rows, which the
   template's UVs never use (v < 0.107): the interior's colours (cavity, teeth, tongue, sclera,
   lid margin) come from there, so every viewer needs one texture and one material.
@@ -781,6 +783,28 @@ def emotion_display(model: DisplayModel, library, base_neutral, base_frames: dic
         aus = library.emotions.get(name, {})
         out[name] = state.frame(v, model.folds_for(aus) if aus else None)
     return state.vertices_mm, out
+
+
+def crease_shading(model: DisplayModel, neutral_mm, frames: dict, n_rays: int = 64) -> dict:
+    """name -> (N,) brightness change of each display vertex in that frame, in [-1, 0]: how much
+    less of a uniform sky the skin sees than at neutral (:func:`workbench.geometry.ambient_occlusion`
+    of both meshes), on the face's skin only (the mouth interior and the eyes paint their depth in
+    their palette colours, :data:`PALETTE`), darkening only, changes below one ray's worth dropped.
+    A groove of the folds then darkens in a viewer lit by an environment alone (three.js's
+    ``RoomEnvironment``), where it has no directional light to shade it (``gltf`` ``morph_shading``).
+    ``frames``: name -> (N, 3) display vertices (:func:`emotion_display`), same frame as ``neutral_mm``."""
+    from workbench.geometry import ambient_occlusion
+
+    faces = model.faces
+    n_face = model.n_face
+    ao0 = ambient_occlusion(neutral_mm, faces, n_rays)
+    out = {}
+    for name, v in frames.items():
+        d = np.zeros(len(ao0))
+        d[:n_face] = np.minimum(ambient_occlusion(v, faces, n_rays)[:n_face] - ao0[:n_face], 0.0)
+        d[d > -1.5 / n_rays] = 0.0
+        out[name] = d
+    return out
 
 
 def face_shadow_receivers(faces) -> np.ndarray:

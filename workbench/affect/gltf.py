@@ -51,7 +51,7 @@ _DTYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125:
 def write_glb(path, vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None,
               normals=None, scale: float = 0.001, gltf_from_src=None,
               uv_origin: str = "bottom-left", morph_normals: bool = True,
-              name: str = "face") -> None:
+              name: str = "face", morph_shading=None) -> None:
     """Write a triangle mesh with texture and morph targets as a binary glTF 2.0 file.
 
     Parameters
@@ -68,7 +68,7 @@ uv_origin, morph_normals, name
         As for :func:`glb_bytes`.
     """
     data = glb_bytes(vertices, faces, uvs=uvs, texture_rgb=texture_rgb,
-                     morph_targets=morph_targets, normals=normals, scale=scale,
+                     morph_targets=morph_targets, normals=normals, scale=scale, morph_shading=morph_shading,
                      gltf_from_src=gltf_from_src, uv_origin=uv_origin,
                      morph_normals=morph_normals, name=name)
     Path(path).write_bytes(data)
@@ -77,7 +77,7 @@ uv_origin, morph_normals, name
 def glb_bytes(vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None,
               normals=None, scale: float = 0.001, gltf_from_src=None,
               uv_origin: str = "bottom-left", morph_normals: bool = True,
-              name: str = "face") -> bytes:
+              name: str = "face", morph_shading=None) -> bytes:
     """Encode a triangle mesh with texture and morph targets as GLB bytes.
 
     Parameters
@@ -110,6 +110,12 @@ def glb_bytes(vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None
         so that a non-moving target has zero normal delta).
     name : str
         Node and mesh name.
+    morph_shading : dict of str to (n,) float, optional
+        Target name -> change of each vertex's brightness factor at weight 1 (e.g. -0.2: 20 %
+        darker), stored as ``COLOR_0`` deltas of the target over a white ``COLOR_0`` (glTF
+        multiplies vertex colour into the base colour), so that a viewer lit by an environment
+        alone, without the shading a directional light gives a groove, still shows it. Targets
+        without an entry get zero deltas; the factor at weight 1 must stay in [0, 1].
 
     Returns
     -------
@@ -159,6 +165,15 @@ def glb_bytes(vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None
         targets[key] = _checks.as_array(value, f"morph_targets[{key!r}]", (n, 3))
     if normals is not None:
         normals = _checks.as_array(normals, "normals", (n, 3))
+    shading = {}
+    for key, value in (morph_shading or {}).items():
+        if key not in targets:
+            raise ValueError(f"morph_shading[{key!r}] names no morph target; targets: {', '.join(targets) or 'none'}")
+        d = _checks.as_array(value, f"morph_shading[{key!r}]", (n,))
+        if not (np.all(d >= -1.0) and np.all(d <= 0.0)):
+            raise ValueError(f"morph_shading[{key!r}] must lie in [-1, 0] (a darkening of the white base); "
+                             f"got {d.min():.3g}..{d.max():.3g}")
+        shading[key] = d
 
     pos_m = (vertices @ rot.T) * scale                              # (n, 3) metres, glTF frame
     base_normals = _unit(vertex_normals(pos_m, faces))             # (n, 3) unit; +Z where undefined
@@ -175,12 +190,14 @@ def glb_bytes(vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None
             uv[:, 1] = 1.0 - uv[:, 1]
         attributes["TEXCOORD_0"] = builder.accessor(uv.astype(np.float32), "VEC2",
                                                     _ARRAY_BUFFER, False)
+    if shading:
+        attributes["COLOR_0"] = builder.accessor(np.ones((n, 3), np.float32), "VEC3", _ARRAY_BUFFER, False)
     index_dtype = np.uint16 if faces.max() < 65535 else np.uint32   # 65535 = restart value
     indices = builder.accessor(faces.reshape(-1).astype(index_dtype), "SCALAR",
                                _ELEMENT_ARRAY_BUFFER, False)
 
     gltf_targets = []
-    for positions in targets.values():
+    for tname, positions in targets.items():
         tgt_m = (positions @ rot.T) * scale                         # (n, 3)
         # Delta in float32 from the float32 base, so base + delta reproduces the target.
         delta = tgt_m.astype(np.float32) - pos_m.astype(np.float32)
@@ -188,6 +205,9 @@ def glb_bytes(vertices, faces, *, uvs=None, texture_rgb=None, morph_targets=None
         if morph_normals:
             dn = (_unit(vertex_normals(tgt_m, faces)) - base_normals).astype(np.float32)
             entry["NORMAL"] = builder.accessor(dn, "VEC3", _ARRAY_BUFFER, True)
+        if shading:
+            dc = np.repeat(shading.get(tname, np.zeros(n))[:, None], 3, axis=1).astype(np.float32)
+            entry["COLOR_0"] = builder.accessor(dc, "VEC3", _ARRAY_BUFFER, False)
         gltf_targets.append(entry)
 
     material = {"name": f"{name}_material", "doubleSided": True,
@@ -289,6 +309,8 @@ def parse_glb(data: bytes) -> dict:
         ``morph_target_names`` list of str (``mesh.extras.targetNames``, else ``target_<k>``);
         ``morph_targets`` dict name -> (n, 3) float64 absolute positions (base + delta);
         ``morph_normal_deltas`` dict name -> (n, 3) float64 (only targets that have them);
+        ``morph_shading`` dict name -> (n,) float64 brightness deltas (``COLOR_0``'s red channel;
+        only targets that have them);
         ``weights`` list of float;
         ``texture_png`` bytes or None (the base-colour image);
         ``json`` dict (the parsed JSON chunk).
@@ -356,11 +378,13 @@ def parse_glb(data: bytes) -> dict:
     names = list(mesh.get("extras", {}).get("targetNames", []))
     if len(names) != len(targets):
         names = [f"target_{k}" for k in range(len(targets))]
-    morph, morph_normals = {}, {}
+    morph, morph_normals, morph_shading = {}, {}, {}
     for tname, target in zip(names, targets):
         morph[tname] = vertices + accessor(target["POSITION"]).astype(np.float64)
         if "NORMAL" in target:
             morph_normals[tname] = accessor(target["NORMAL"]).astype(np.float64)
+        if "COLOR_0" in target:
+            morph_shading[tname] = accessor(target["COLOR_0"]).astype(np.float64)[:, 0]
     texture_png = None
     pbr = doc.get("materials", [{}])[prim["material"]].get("pbrMetallicRoughness", {}) \
         if "material" in prim else {}
@@ -369,7 +393,8 @@ def parse_glb(data: bytes) -> dict:
         texture_png = view_bytes(image["bufferView"])
     return {"vertices": vertices, "faces": faces, "normals": normals, "uvs": uvs,
             "morph_target_names": names, "morph_targets": morph,
-            "morph_normal_deltas": morph_normals, "weights": list(mesh.get("weights", [])),
+            "morph_normal_deltas": morph_normals, "morph_shading": morph_shading,
+            "weights": list(mesh.get("weights", [])),
             "texture_png": texture_png, "json": doc}
 
 

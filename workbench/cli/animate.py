@@ -100,8 +100,10 @@ def _write(tmp: Path, out: Path, rdir: Path, method, steps, validate, library, t
     morphs = {n: v for n, v in shown.items() if n != "neutral"}
     glb_path = tmp / "avatar.glb"
     # positions are already in the face's template axes (y up, z toward the viewer), glTF's frame
+    shading = display.crease_shading(dmodel, shown0, morphs) if dmodel is not None else None
     gltf.write_glb(glb_path, shown0, shown_faces, uvs=shown_uvs, texture_rgb=shown_tex,
-                   morph_targets=morphs, scale=0.001, uv_origin="top-left", name="avatar")
+                   morph_targets=morphs, scale=0.001, uv_origin="top-left", name="avatar",
+                   morph_shading=shading)
     base_bytes = len(gltf.glb_bytes(shown0, shown_faces, uvs=shown_uvs, texture_rgb=shown_tex,
                                     scale=0.001, uv_origin="top-left"))
     timings["glb"] = time.perf_counter() - t1
