@@ -161,8 +161,35 @@ def test_sender_object_tracks_a_video(recon, clip):
     s = vt.Sender(rdir, capture=cap)
     assert s.fps(clip[0]) == pytest.approx(15.0)
     frames = list(s.frames(clip[0]))
-    assert len(frames) == 12 and all(f.found for f in frames)
+    assert len(frames) == 12 and all(f.found for f in frames) and s.frames_skipped == 0
     assert abs(frames[5].pose_deg[0] - 6.0) < 4.0
+
+
+def test_live_sender_skips_the_frames_a_slow_tracker_cannot_keep_up_with(recon, clip, monkeypatch):
+    """At the video's pace, a tracker 2.5 frames slow tracks about every third frame and keeps the
+    video's clock (as a slow reader of a camera would), instead of falling behind."""
+    import time
+
+    from workbench.affect import tracking as tk
+    from workbench.affect import video_tracking as vt
+
+    rdir, cap = recon
+    s = vt.Sender(rdir, capture=cap)
+    step = tk.Tracker.step
+
+    def slow(self, img, t_s):
+        time.sleep(2.5 / 15)
+        return step(self, img, t_s)
+
+    monkeypatch.setattr(tk.Tracker, "step", slow)
+    t0 = time.monotonic()
+    frames = list(s.frames(clip[0], realtime=True))
+    wall = time.monotonic() - t0
+    assert len(frames) + s.frames_skipped == 12
+    assert 3 <= len(frames) <= 6 and s.frames_skipped >= 6
+    ts = [f.t_s for f in frames]
+    assert ts[0] == 0.0 and ts == sorted(ts) and ts[-1] >= 8 / 15
+    assert wall < 12 * 2.5 / 15                  # not every frame tracked one after the other
 
 
 def test_tracking_source_says_when_it_read_each_frame(recon, clip):

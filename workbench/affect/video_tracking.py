@@ -262,8 +262,11 @@ def prepare_sender(rdir, calib=None, capture=None, config: TrackerConfig | None 
 
 class Sender:
     """The telepresence sender loop's front half: frames from a video file or a live camera,
-    tracked at the source's own rate (``realtime``: a video is paced to its frame rate, as a
-    camera delivers it). ``frames()`` yields :class:`TrackFrame`; encode each with
+    tracked at the source's own rate (``realtime``: a video is paced to its frame rate against the
+    wall clock, as a camera delivers it, and a frame whose successor is already due when it is read
+    is decoded but not tracked, as a camera's frames are lost to a slow reader, so the avatar
+    keeps up with the video on a machine that tracks slower than real time:
+    :attr:`frames_skipped`). ``frames()`` yields :class:`TrackFrame`; encode each with
     ``telepresence.quantize(config, f.weights[None], f.pose_deg[None])`` and a ``StreamEncoder``.
 
     >>> # s = Sender("RECON_DIR"); for f in s.frames("video.mp4"): send(f.weights, f.pose_deg)
@@ -274,6 +277,7 @@ class Sender:
         self.rec, self.person, self.camera, self.mapping = prepare_sender(rdir, calib, capture, self.config,
                                                                            mapping_path)
         self.last_read_monotonic: float | None = None    # time.monotonic() when the last frame was read
+        self.frames_skipped = 0                          # realtime: frames read too late to track
 
     def fps(self, source) -> float:
         """The frame rate of a video file (a camera: 15, what the stream is set to)."""
@@ -286,13 +290,20 @@ class Sender:
     def frames(self, source, realtime: bool = False):
         """Iterator of TrackFrame over ``source``: a video path or a camera index (int)."""
         it = camera_frames(source) if isinstance(source, int) else video_frames(source)
-        t_wall = time.monotonic()
+        paced = realtime and not isinstance(source, int)
+        period = 1.0 / self.fps(source) if paced else 0.0
+        t_wall = None
         with Tracker(self.person, self.camera.K, self.camera.dist_coeffs, self.mapping, self.config,
                      self.camera.image_size_px) as tracker:
             for _, t_s, img in it:
-                if realtime and not isinstance(source, int):
+                if paced:
+                    if t_wall is None:                        # the clock starts at the first frame
+                        t_wall = time.monotonic() - t_s
                     wait = t_wall + t_s - time.monotonic()
                     if wait > 0:
                         time.sleep(wait)
+                    elif -wait > period:                      # the next frame is due already
+                        self.frames_skipped += 1
+                        continue
                 self.last_read_monotonic = time.monotonic()   # the frame is in hand: latency starts here
                 yield tracker.step(img, t_s)

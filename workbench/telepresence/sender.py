@@ -25,14 +25,16 @@ class TrackingSource:
     """A frame source for the live server (``workbench.telepresence.server``: ``fps``,
     ``next_frame() -> (values, found, t_read) | None``, ``paces_itself``, ``close()``): decode ->
     track -> quantize, one frame per call; ``t_read`` (monotonic s) is when the frame was read, so
-    the server measures frame read -> painted. A video is paced by the server at its own frame rate; a camera
-    paces itself (its reads block until the next frame)."""
+    the server measures frame read -> painted. Both pace themselves: a camera's reads block until
+    the next frame, a video is read at its own frame rate against the wall clock and the frames a
+    slow machine cannot track in time are skipped (``Sender.frames(realtime=True)``;
+    :attr:`frames_skipped`), so the avatar keeps the video's pace."""
 
     def __init__(self, sender: Sender, source, stream_config):
         self.sender, self.config = sender, stream_config
-        self.paces_itself = isinstance(source, int)
+        self.paces_itself = True
         self.fps = sender.fps(source)
-        self._frames = sender.frames(source)
+        self._frames = sender.frames(source, realtime=True)
         self.found = self.tracked = 0
 
     def next_frame(self):
@@ -44,6 +46,10 @@ class TrackingSource:
         self.found += bool(f.found)
         v = quantize(self.config, f.weights[None], f.pose_deg[None] if self.config.pose else None)[0]
         return v, bool(f.found), self.sender.last_read_monotonic
+
+    @property
+    def frames_skipped(self) -> int:
+        return self.sender.frames_skipped
 
     def close(self) -> None:
         self._frames.close()

@@ -414,6 +414,8 @@ class LiveServer:
                 "connections": counters.get("viewers", 0), "clients_now": len(self._viewers),
                 "tcp_open": self._tcp_open,
                 "frames_produced": self.frames_produced, "frames_found": self.frames_found,
+                # frames a self-pacing source read too late to track (telepresence.sender)
+                "frames_skipped": int(getattr(self.source, "frames_skipped", 0)),
                 "painted_acks": self._latency.n, "avatar_sends": counters.get("avatar_sends", 0),
                 # the first frame number each viewer got (a keyframe), the last finished ones and those connected
                 "first_frames": [f for _, f in history],
