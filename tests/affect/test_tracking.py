@@ -39,6 +39,7 @@ def test_stream_pose_matches_codec_pose_matrix():
 
 @pytest.mark.parametrize("kw, match", [
     (dict(pose_passes=0), r"pose_passes must be an integer in \[1, 10\]; got 0"),
+    (dict(pose_iterations=0), r"pose_iterations must be an integer in \[1, 50\]; got 0"),
     (dict(pose_passes=1.5), r"pose_passes must be an integer"),
     (dict(iterations=0), r"iterations must be an integer in \[1, 50\]"),
     (dict(pose_calibration_deg=60.0), r"pose_calibration_deg must lie in \[2, 40\]"),

@@ -49,7 +49,8 @@ class Mapping:
 
         Q = library_prototypes if self.prototypes is None else self.prototypes
         L = np.asarray(metric, float)
-        return np.clip(lsq_linear(L @ Q, L @ np.asarray(intensities, float), bounds=(0.0, 1.0)).x, 0.0, 1.0)
+        return np.clip(lsq_linear(L @ Q, L @ np.asarray(intensities, float), bounds=(0.0, 1.0), method="bvls").x,
+                       0.0, 1.0)
 
 
 def displacement_metric(basis_mm) -> np.ndarray:

@@ -123,6 +123,9 @@ class TrackerConfig:
                       the landmarks) at the rotation the previous one found; on the dev videos 2
                       passes against 1: median / p90 error 2.05 / 3.82 -> 1.99 / 3.80 deg (subject_01,
                       where it was chosen), 1.95 / 3.83 -> 1.93 / 3.78 (subject_02, held out); 3: no better
+    pose_iterations : Gauss-Newton steps of each pose pass (they start at the joint fit's pose): 2
+                      measured as 4 on the dev videos (2.06 / 3.65 against 2.07 / 3.66 deg, 1.91 / 3.78
+                      against 1.90 / 3.77) for a third fewer steps per frame
     dead_zone       : weights up to this are sent as 0, and from there to :data:`DOMINANT_WEIGHT`
                       they ramp up linearly to it (:func:`dead_zone`); above it they are unchanged,
                       so which emotion dominates, and whether one does, is the same. On the dev
@@ -156,6 +159,7 @@ class TrackerConfig:
     filter_pose: bool = False
     pose_calibration_deg: float | None = 20.0
     pose_passes: int = 2
+    pose_iterations: int = 2
     dead_zone: float = 0.15
     neutral_frames: int = 5
     min_detection_confidence: float = 0.5
@@ -182,6 +186,8 @@ class TrackerConfig:
             raise ValueError(f"pose_calibration_deg must lie in [2, 40] or be None; got {self.pose_calibration_deg!r}")
         if not (isinstance(self.pose_passes, int) and 1 <= self.pose_passes <= 10):
             raise ValueError(f"pose_passes must be an integer in [1, 10]; got {self.pose_passes!r}")
+        if not (isinstance(self.pose_iterations, int) and 1 <= self.pose_iterations <= 50):
+            raise ValueError(f"pose_iterations must be an integer in [1, 50]; got {self.pose_iterations!r}")
         if not (isinstance(self.dead_zone, (int, float)) and 0 <= self.dead_zone < DOMINANT_WEIGHT):
             raise ValueError(f"dead_zone must lie in [0, {DOMINANT_WEIGHT}); got {self.dead_zone!r}")
         if not (isinstance(self.neutral_frames, int) and 0 <= self.neutral_frames <= 300):
@@ -564,6 +570,7 @@ class Tracker:
         self.image_size = None if image_size is None else tuple(int(x) for x in image_size)
         self.detector = detector or LandmarkDetector(False, self.config.min_detection_confidence,
                                                      self.config.min_tracking_confidence)
+        self._pose_config = dataclasses.replace(self.config, iterations=self.config.pose_iterations)
         self.use = fitted_landmarks(len(person.neutral_mm))
         self.rigid = self.use[person.motion_mm[self.use] < RIGID_MM]
         self.metric = person_metric(person)
@@ -646,7 +653,7 @@ class Tracker:
             # intensities (and the mapping learned on them) stay those of the plain model
             st = self.state
             for _ in range(self.config.pose_passes):        # each pass moves the landmarks to its start's turn
-                st = fit_frame(self.person, lm, self.K, st, self.use, self.config, False, *pts, turned=True)
+                st = fit_frame(self.person, lm, self.K, st, self.use, self._pose_config, False, *pts, turned=True)
             R_out = st.R
         tm["fit"] = time.perf_counter() - t1
         t2 = time.perf_counter()
