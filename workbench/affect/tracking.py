@@ -79,6 +79,7 @@ from workbench.conversions import rodrigues, rotation_vector, scale_K, undistort
 log = logging.getLogger("workbench")
 
 BASES = ("au", "au_all", "emotion")
+FEATURE_REGIONS = ("face", "rigid")       # where TexturePoints seeds its points
 DOMINANT_WEIGHT = 0.3      # a weight from which an emotion counts as shown (truth.json's "dominant")
 RIGID_MM = 0.5             # landmarks that no basis field at intensity 1 moves further are the rigid ones
 
@@ -167,7 +168,7 @@ class TrackerConfig:
 
     def __post_init__(self):
         _checks.check_choice(self.basis, "basis", BASES)
-        _checks.check_choice(self.feature_region, "feature_region", ("face", "rigid"))
+        _checks.check_choice(self.feature_region, "feature_region", FEATURE_REGIONS)
         if not (isinstance(self.min_features, int) and isinstance(self.max_features, int)
                 and 6 <= self.min_features <= self.max_features <= 2000):
             raise ValueError(f"min_features and max_features must be integers with 6 <= min_features <= max_features "
@@ -692,15 +693,13 @@ class TexturePoints:
     does. ``region``: "face" (every triangle) or "rigid" (where no basis field moves the surface
     by more than 0.3 mm: points for the pose alone)."""
 
-    REGIONS = ("face", "rigid")
-
     def __init__(self, person: PersonModel, K, dist, min_points: int = 40, region: str = "face",
                  max_points: int = 150):
         import open3d as o3d
 
         from workbench.template import load_template
 
-        _checks.check_choice(region, "feature_region", self.REGIONS)
+        _checks.check_choice(region, "feature_region", FEATURE_REGIONS)
         self.person, self.K, self.dist = person, np.asarray(K, float), dist
         self.min_points, self.max_points = int(min_points), int(max_points)
         self.faces = np.asarray(load_template(person.template_variant).faces)
@@ -715,15 +714,11 @@ class TexturePoints:
         self.tri = np.zeros(0, np.int64)
         self.bary = np.zeros((0, 3))
 
-    def _at_points(self, V) -> np.ndarray:
-        """(p, 3) per-vertex vectors ``V`` (n, 3) at the points."""
-        return np.einsum("pj,pjd->pd", self.bary, V[self.faces[self.tri]])
-
     def points(self):
         """(the points on the neutral face (p, 3), the basis fields at them (k, p, 3)), head frame, mm."""
-        A = np.stack([self._at_points(b) for b in self.person.basis_mm]) if len(self.tri) else \
-            np.zeros((len(self.person.basis_mm), 0, 3))
-        return self._at_points(self.person.neutral_mm), A
+        corners = self.faces[self.tri]                                   # (p, 3) vertex indices
+        return (np.einsum("pj,pjd->pd", self.bary, self.person.neutral_mm[corners]),
+                np.einsum("pj,kpjd->kpd", self.bary, self.person.basis_mm[:, corners]))
 
     def _keep(self, ok) -> None:
         self.px, self.tri, self.bary = self.px[ok], self.tri[ok], self.bary[ok]
@@ -754,7 +749,6 @@ class TexturePoints:
         import cv2
 
         c = self.person.centre_mm
-        shape = self.person.neutral_mm + np.tensordot(state.a, self.person.basis_mm, 1)
         if len(self.px):
             mm, A = self.points()
             X = (mm + np.tensordot(state.a, A, 1) - c) @ state.R.T + c + state.T
@@ -763,6 +757,7 @@ class TexturePoints:
         if len(self.px) >= self.min_points:
             return
         gray = self.gray if self.gray is not None else cv2.cvtColor(np.asarray(bgr), cv2.COLOR_BGR2GRAY)
+        shape = self.person.neutral_mm + np.tensordot(state.a, self.person.basis_mm, 1)
         uv = _project((shape - c) @ state.R.T + c + state.T, self.K)
         mask = np.zeros(gray.shape, np.uint8)
         for f in self.seed_faces:
