@@ -184,6 +184,26 @@ def test_fit_recovers_pose_and_intensities_from_noisy_landmarks(template_person)
     assert tk.EMOTIONS[int(np.argmax(w))] == "happy" and w.max() == pytest.approx(1.0, abs=1e-6)
 
 
+@pytest.mark.parametrize("singular", [False, True])
+def test_bounded_step_from_normal_equations_is_bvls_on_the_jacobian(singular):
+    from scipy.optimize import lsq_linear
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        J, b = rng.normal(size=(80, 9)), rng.normal(size=80) * 3
+        if singular:
+            J[:, 8] = J[:, 7]                   # two fields that coincide, ridge 0
+        lo = np.r_[np.full(3, -np.inf), -rng.uniform(0, 0.3, 6)]
+        hi = np.r_[np.full(3, np.inf), rng.uniform(0, 0.3, 6)]
+        x = tk._bounded_ls(J.T @ J, J.T @ b, lo, hi)
+        ref = lsq_linear(J, b, bounds=(lo, hi), method="bvls").x
+        assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+        cost = lambda v: float(np.sum((J @ v - b) ** 2))
+        assert cost(x) == pytest.approx(cost(ref), rel=1e-9, abs=1e-9)
+        if not singular:                        # unique minimiser
+            np.testing.assert_allclose(x, ref, atol=1e-8)
+
+
 def test_fit_bounds_hold(template_person):
     p = template_person
     lm = _landmarks(p, np.zeros(len(p.basis_names)), np.eye(3), np.zeros(3))

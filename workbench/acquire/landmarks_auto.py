@@ -145,11 +145,13 @@ class LandmarkDetector:
     def __call__(self, bgr) -> np.ndarray | None:
         import warnings
 
+        import cv2
+
         img = np.asarray(bgr)
         h, w = img.shape[:2]
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*GetPrototype", category=UserWarning)
-            res = self._fm.process(np.ascontiguousarray(img[:, :, ::-1]))
+            res = self._fm.process(cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2RGB))
         if not res.multi_face_landmarks:
             return None
         lm = res.multi_face_landmarks[0].landmark

@@ -428,6 +428,36 @@ def _project(X, K):
     return np.stack([K[0, 0] * X[:, 0] / Z + K[0, 1] * X[:, 1] / Z + K[0, 2], K[1, 1] * X[:, 1] / Z + K[1, 2]], 1)
 
 
+def _solve(H, g) -> np.ndarray:
+    """``H x = g`` for symmetric positive semi-definite H; least squares when H is singular (fields
+    that coincide with ``ridge`` 0)."""
+    try:
+        return np.linalg.solve(H, g)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(H, g, rcond=None)[0]
+
+
+def _bounded_ls(H, g, lo, hi) -> np.ndarray:
+    """argmin ``x^T H x - 2 g^T x`` over ``lo <= x <= hi`` (H symmetric positive semi-definite): the
+    normal equations' solution when it is inside the bounds, else BVLS on a factor ``H = U^T U``,
+    whose ``|U x - U^-T g|^2`` is the same objective up to a constant, in n rows instead of the
+    Jacobian's 2m."""
+    from scipy.optimize import lsq_linear
+
+    x = _solve(H, g)
+    if np.all(x >= lo) and np.all(x <= hi):
+        return x
+    try:
+        U = np.linalg.cholesky(H).T
+        b = np.linalg.solve(U.T, g)
+    except np.linalg.LinAlgError:                                 # singular: U = sqrt(L) V^T
+        lam, V = np.linalg.eigh(H)
+        sq = np.sqrt(np.clip(lam, 0.0, None))
+        U = sq[:, None] * V.T
+        b = np.where(sq > 1e-12 * sq.max(), (V.T @ g) / np.maximum(sq, 1e-300), 0.0)
+    return lsq_linear(U, b, bounds=(lo, hi), method="bvls").x
+
+
 def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config: TrackerConfig,
               fit_expression: bool = True, points_mm=None, points_px=None, points_basis=None,
               turned: bool = False) -> FitState:
@@ -438,8 +468,6 @@ def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config
     (k, p, 3) the basis fields at them (None: they do not move with the expression).
     ``turned``: the landmark model as the head's turn moves it (:meth:`PersonModel.landmarks_at`
     at the starting rotation), else the one of the reconstruction's pose."""
-    from scipy.optimize import lsq_linear
-
     K = np.asarray(K, float)
     B = (person.landmarks_at(state.R) if turned else person.landmarks_mm)[use]
     A = person.basis_mm[:, use]                                   # (k, m, 3)
@@ -455,43 +483,38 @@ def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config
     c = person.centre_mm
     R, T, a = state.R.copy(), state.T.copy(), state.a.copy()
     k = len(a) if fit_expression else 0
-    fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
+    m = len(B)
+    A_flat = A.reshape(len(A), -1)
+    fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
     for _ in range(config.iterations):
-        Y = B + np.tensordot(a, A, 1)
-        Xc = (Y - c) @ R.T
+        Xc = (B + (a @ A_flat).reshape(m, 3) - c) @ R.T
         X = Xc + c + T
-        Z = X[:, 2]
-        r = _project(X, K) - l                                    # (m, 2)
-        rn = np.linalg.norm(r, axis=1)
-        w = np.sqrt(pw * np.minimum(1.0, config.huber_px / np.maximum(rn, 1e-9)))   # sqrt of IRLS weight
-        # d(u, v)/dX, (m, 2, 3)
-        Jx = np.zeros((len(X), 2, 3))
-        Jx[:, 0, 0] = fx / Z
-        Jx[:, 0, 1] = s / Z
-        Jx[:, 0, 2] = -(fx * X[:, 0] + s * X[:, 1]) / Z ** 2
-        Jx[:, 1, 1] = fy / Z
-        Jx[:, 1, 2] = -fy * X[:, 1] / Z ** 2
-        # dX/domega = -[Xc]x (left perturbation), dX/dT = I, dX/da_k = R A_k
-        H = np.zeros((len(Xc), 3, 3))
-        H[:, 0, 1], H[:, 0, 2], H[:, 1, 2] = Xc[:, 2], -Xc[:, 1], Xc[:, 0]     # -[Xc]x
-        H[:, 1, 0], H[:, 2, 0], H[:, 2, 1] = -Xc[:, 2], Xc[:, 1], -Xc[:, 0]
-        Jw = np.einsum("mij,mjk->mik", Jx, H)
-        cols = [Jw, Jx]
+        iz = 1.0 / X[:, 2]
+        u = (fx * X[:, 0] + s * X[:, 1]) * iz + cx
+        v = fy * X[:, 1] * iz + cy
+        ru, rv = u - l[:, 0], v - l[:, 1]
+        w = np.sqrt(pw * np.minimum(1.0, config.huber_px / np.maximum(np.hypot(ru, rv), 1e-9)))  # sqrt IRLS weight
+        # gradients of u and v in X, weighted: (m, 3) each
+        gu = np.stack([fx * iz, s * iz, -(u - cx) * iz], 1) * w[:, None]
+        gv = np.stack([np.zeros(m), fy * iz, -(v - cy) * iz], 1) * w[:, None]
+        # rows u then v; columns: rotation (dX/domega = -[Xc]x, so du/domega = Xc x gu), translation,
+        # intensities (du/da_k = gu . R A_k = (R^T gu) . A_k)
+        J = np.empty((2 * m, 6 + k))
+        J[:m, :3], J[m:, :3] = np.cross(Xc, gu), np.cross(Xc, gv)
+        J[:m, 3:6], J[m:, 3:6] = gu, gv
         if k:
-            RA = np.einsum("ij,kmj->mik", R, A)                   # (m, 3, k)
-            cols.append(np.einsum("mij,mjk->mik", Jx, RA))
-        J = np.concatenate(cols, axis=2) * w[:, None, None]       # (m, 2, 6 + k)
-        J = J.reshape(-1, J.shape[2])
-        b = -(r * w[:, None]).ravel()
+            J[:m, 6:] = np.einsum("kmj,mj->mk", A, gu @ R)
+            J[m:, 6:] = np.einsum("kmj,mj->mk", A, gv @ R)
+        b = -np.concatenate([ru * w, rv * w])
+        H, g = J.T @ J, J.T @ b                                   # normal equations: 6 + k unknowns
         if k:
-            sq = math.sqrt(config.ridge)
-            J = np.vstack([J, np.c_[np.zeros((k, 6)), sq * np.eye(k)]])
-            b = np.r_[b, -sq * a]
+            H[6:, 6:] += config.ridge * np.eye(k)
+            g[6:] -= config.ridge * a
             lo = np.r_[np.full(6, -np.inf), config.min_intensity - a]
             hi = np.r_[np.full(6, np.inf), config.max_intensity - a]
-            step = lsq_linear(J, b, bounds=(lo, hi), method="bvls").x
+            step = _bounded_ls(H, g, lo, hi)
         else:
-            step = np.linalg.lstsq(J, b, rcond=None)[0]
+            step = _solve(H, g)
         R = rodrigues(step[:3]) @ R
         T = T + step[3:6]
         if k:
