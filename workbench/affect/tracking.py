@@ -111,9 +111,15 @@ class TrackerConfig:
     min_features, max_features : fewer live points than min_features: detect new ones, up to max_features
     min_intensity   : lower bound (< 0 lets an AU act in reverse, e.g. lips pressed = AU26 < 0,
                       brows drawn down = AU1 < 0; the mapping then sees the positive and negative
-                      parts apart). -0.5: the scanned model's sad, fear and anger move the face in
+                      parts apart). The scanned model's sad, fear and anger move the face in
                       directions the library's AUs only reach in reverse; on the dev videos the
                       cross-validated clear-frame accuracy rose from 48 / 36 % (bound 0) to 63 / 45 %
+                      (-0.5, an earlier library). -1.0: at -0.5 an AU sat on a bound on 78 / 68 %
+                      of the dev videos' frames (AU26 alone on 65 / 33 %), and what a saturated AU
+                      cannot take the others absorb; at -1.0 on 48 / 34 % (-1.5: 28 / 25 %).
+                      Cross-validated accuracy 76.1 / 67.5 % (-0.5), 81.4 / 71.1 (-1.0), 80.5 / 71.1
+                      (-1.25), 79.6 / 71.1 (-1.5); correlation median 0.90 / 0.92, 0.88 / 0.93,
+                      0.85 / 0.93, 0.82 / 0.93 (chosen on these figures, so they flatter it)
     min_cutoff_hz, beta, d_cutoff_hz : one-euro filter of weights and rotation; min_cutoff_hz
                       None = no filter
     filter_pose     : filter the rotation too (off: on the dev videos the filtered rotation was
@@ -148,7 +154,7 @@ class TrackerConfig:
     iterations: int = 4
     ridge: float = 4.0
     max_intensity: float = 1.5
-    min_intensity: float = -0.5
+    min_intensity: float = -1.0
     features: bool = True
     feature_weight: float = 1.0
     feature_region: str = "face"
