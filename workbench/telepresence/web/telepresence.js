@@ -385,7 +385,12 @@
     constructor(canvas, assets) {
       const T = THREE;
       this.canvas = canvas; this.assets = assets;
+      // shading on the texture's own (sRGB) values, no decode to linear light and no encode back:
+      // the project's renderer's arithmetic (albedo x (ambient + key + fill)), whose shadows and folds
+      // a linear workflow lifts by about 20 grey levels
+      T.ColorManagement.enabled = false;
       this.renderer = new T.WebGLRenderer({canvas, antialias: true, preserveDrawingBuffer: true});
+      this.renderer.outputColorSpace = T.LinearSRGBColorSpace;
       this.renderer.setClearColor(0xffffff, 1);
       this.scene = new T.Scene();
       // the portrait key + fill of the project's renderer (workbench/render/rendering.py,
@@ -436,7 +441,7 @@
           URL.revokeObjectURL(url);
           const tex = new THREE.Texture(this.display ? paintPalette(img, this.assets.display.palette) : img);
           tex.flipY = false;                             // UV v runs down from the image top
-          tex.colorSpace = THREE.SRGBColorSpace;
+          tex.colorSpace = THREE.NoColorSpace;          // see the renderer's colour space above
           tex.needsUpdate = true;
           if (this.material.map) this.material.map.dispose();
           this.material.map = tex;

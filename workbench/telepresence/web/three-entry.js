@@ -2,6 +2,7 @@
 // minified) into three.bundle.min.js, which defines the global THREE. Add a name here if
 // telepresence.js starts to use it.
 export {
-  AmbientLight, BufferAttribute, BufferGeometry, Color, DirectionalLight, DoubleSide, Mesh,
-  MeshLambertMaterial, PerspectiveCamera, SRGBColorSpace, Scene, Texture, WebGLRenderer,
+  AmbientLight, BufferAttribute, BufferGeometry, Color, ColorManagement, DirectionalLight, DoubleSide,
+  LinearSRGBColorSpace, Mesh, MeshLambertMaterial, NoColorSpace, PerspectiveCamera, Scene, Texture,
+  WebGLRenderer,
 } from 'three';
