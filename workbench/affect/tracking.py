@@ -25,8 +25,9 @@ Per frame (:class:`Tracker`):
    as ``animate`` transfers emotions: those the six emotions use, or all with ``basis="au_all"``;
    or the six emotion fields, ``basis="emotion"``), ``c`` the
    face centre. Gauss-Newton on the reprojection error in pixels with Huber weights (IRLS,
-   ``huber_px``), the intensities bounded to ``[0, max_intensity]`` in each step
-   (``scipy.optimize.lsq_linear``), a small ridge toward neutral; started from the last frame,
+   ``huber_px``), the intensities bounded to ``[min_intensity, max_intensity]`` in each step
+   (each step from its normal equations, by ``scipy.optimize.lsq_linear``'s BVLS when a bound
+   binds), a small ridge toward neutral; started from the last frame,
    or from PnP (``cv2.solvePnP``) when the face is (re)found. Texture points on the face
    (:class:`TexturePoints`: tracked frame to frame by Lucas-Kanade, put on the fitted face when
    found, then moving with the basis fields at the point of the surface where they lie) join the
