@@ -48,10 +48,29 @@ def test_stream_pose_matches_codec_pose_matrix():
     (dict(dead_zone=-0.1), r"dead_zone must lie in"),
     (dict(neutral_frames=-1), r"neutral_frames must be an integer in \[0, 300\]"),
     (dict(neutral_frames=2.5), r"neutral_frames must be an integer"),
+    (dict(pose_response_ridge=0.0), r"pose_response_ridge must be a positive number or None"),
+    (dict(pose_response_ridge=float("nan")), r"pose_response_ridge must be a positive number or None"),
 ])
 def test_tracker_config_rejects_bad_settings(kw, match):
     with pytest.raises(ValueError, match=match):
         tk.TrackerConfig(**kw)
+
+
+def test_pose_response_learns_the_turn_response_of_neutral_frames_and_takes_it_off():
+    rng = np.random.default_rng(5)
+    N_true = rng.normal(0, 0.5, (6, 3))               # intensity per rad of each rotation component
+    pr = tk.PoseResponse(6, ridge=0.01)
+    rv = rng.uniform(-0.4, 0.4, (40, 3))
+    a = rv @ N_true.T + rng.normal(0, 0.005, (40, 6))
+    for i in range(tk.PoseResponse.MIN_FRAMES - 1):
+        pr.add_neutral(a[i], rv[i])
+    np.testing.assert_array_equal(pr.corrected(a[0], rv[0]), a[0])      # too few frames: untouched
+    for i in range(tk.PoseResponse.MIN_FRAMES - 1, 40):
+        pr.add_neutral(a[i], rv[i])
+    assert np.abs(pr.N - N_true).max() < 0.05
+    expr = np.array([0.0, 0.6, 0.0, 0.0, 0.3, 0.0])   # an expression at a turn keeps its own part
+    turn = np.array([0.1, -0.3, 0.05])
+    np.testing.assert_allclose(pr.corrected(expr + N_true @ turn, turn), expr, atol=0.02)
 
 
 def test_dead_zone_zeroes_the_floor_and_keeps_what_dominates():

@@ -142,6 +142,15 @@ class TrackerConfig:
                       0.15: the median over the six emotions of their 90th percentile on the neutral
                       frames of subject_01 (0.166 with the earlier intensity map, 0.169
                       with the prototypes; subject_02, held out: 0.154, 0.067)
+    pose_response_ridge : the person's own response of the intensities to the head's turn, learned
+                      online (:class:`PoseResponse`) and taken off before the mapping; this ridge
+                      (intensity^2 per rad^2 of accumulated turn) keeps it small until turned neutral
+                      frames have shown it; None = off. The truly neutral frames' intensities spread
+                      with the turn about as far as the sad prototype reaches, differently per person
+                      (README), so a response learned on other people does not transfer. On the dev
+                      videos, cross-validated: clear-frame accuracy 81.4 / 71.1 -> 88.5 / 72.8 %,
+                      correlation median 0.88 / 0.93 -> 0.90 / 0.96 (ridge 0.003-0.03 within 2.7
+                      points of it)
     neutral_frames  : the first frames with a face whose mean intensities are the person's neutral
                       (step 4; 5 = a third of a second at 15 fps, the landmarks' jitter averaged);
                       0 = the neutral capture's alone. The capture calibrates the landmark model,
@@ -169,6 +178,7 @@ class TrackerConfig:
     pose_passes: int = 2
     pose_iterations: int = 2
     dead_zone: float = 0.15
+    pose_response_ridge: float | None = 0.01
     neutral_frames: int = 5
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
@@ -198,6 +208,10 @@ class TrackerConfig:
             raise ValueError(f"pose_iterations must be an integer in [1, 50]; got {self.pose_iterations!r}")
         if not (isinstance(self.dead_zone, (int, float)) and 0 <= self.dead_zone < DOMINANT_WEIGHT):
             raise ValueError(f"dead_zone must lie in [0, {DOMINANT_WEIGHT}); got {self.dead_zone!r}")
+        if self.pose_response_ridge is not None and not (isinstance(self.pose_response_ridge, (int, float))
+                                                         and math.isfinite(self.pose_response_ridge)
+                                                         and self.pose_response_ridge > 0):
+            raise ValueError(f"pose_response_ridge must be a positive number or None; got {self.pose_response_ridge!r}")
         if not (isinstance(self.neutral_frames, int) and 0 <= self.neutral_frames <= 300):
             raise ValueError(f"neutral_frames must be an integer in [0, 300]; got {self.neutral_frames!r}")
         if self.min_cutoff_hz is not None and not self.min_cutoff_hz > 0:
@@ -556,14 +570,46 @@ def pnp_state(person: PersonModel, landmarks_px, K, use, n_basis: int) -> FitSta
     return FitState(R, t - c + R @ c, np.zeros(n_basis))
 
 
+class PoseResponse:
+    """How this person's intensities move with the head's turn, learned while tracking: ridge
+    regression ``a = N r`` (a: intensities relative to the neutral, r: rotation vector, rad) over the
+    frames that read as neutral before any correction (every weight below the dead zone). Selecting
+    on the uncorrected weights keeps the regression from feeding on itself: an expression held
+    through a turn is read as an expression, not taken for the turn's response (selected on the
+    corrected weights, subject_02's sad at a 23-28 deg turn became part of its response and its
+    figure fell to 37-67 %)."""
+
+    MIN_FRAMES = 10          # neutral frames before the response is used
+
+    def __init__(self, n_basis: int, ridge: float):
+        self.ridge = float(ridge)
+        self.xx = np.zeros((3, 3))
+        self.xa = np.zeros((3, n_basis))
+        self.n = 0
+        self.N = np.zeros((n_basis, 3))
+
+    def corrected(self, a, rv) -> np.ndarray:
+        """The intensities with the learned response to the rotation vector ``rv`` taken off."""
+        return np.asarray(a, float) - self.N @ np.asarray(rv, float)
+
+    def add_neutral(self, a, rv) -> None:
+        rv = np.asarray(rv, float)
+        self.xx += np.outer(rv, rv)
+        self.xa += np.outer(rv, np.asarray(a, float))
+        self.n += 1
+        if self.n >= self.MIN_FRAMES:
+            self.N = np.linalg.solve(self.xx + self.ridge * np.eye(3), self.xa).T
+
+
 # ----------------------------------------------------------------------------- the tracker
 
 
 @dataclass
 class TrackFrame:
     """One tracked frame. weights (6,) of :data:`EMOTIONS`; pose_deg (yaw, pitch, roll);
-    R_camera (3, 3); intensities (k,) of the basis relative to the person's neutral (what the
-    mapping sees, ``TrackerConfig.neutral_frames``); residual_px: RMS
+    R_camera (3, 3); intensities (k,) of the basis relative to the person's neutral
+    (``TrackerConfig.neutral_frames``; the mapping sees them less the learned :class:`PoseResponse`,
+    and is learned on them as they are); residual_px: RMS
     reprojection residual of the fit (nan when not found); held: values of an earlier frame;
     rigid_residual_px: median residual of the landmarks no basis field moves by more than
     :data:`RIGID_MM` (the face's proportions, which no expression explains: the identity check)."""
@@ -607,6 +653,8 @@ class Tracker:
         self.metric = person_metric(person)
         self._neutral_sum, self._neutral_n = np.zeros(len(person.basis_names)), 0
         self.state: FitState | None = None
+        self._response = (PoseResponse(len(person.basis_names), self.config.pose_response_ridge)
+                          if self.config.pose_response_ridge is not None else None)
         self._filt_w = self._filt_r = None
         if self.config.min_cutoff_hz is not None:
             self._filt_w = OneEuro(self.config.min_cutoff_hz, self.config.beta, self.config.d_cutoff_hz)
@@ -689,8 +737,14 @@ class Tracker:
         tm["fit"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         a = self._relative(self.state.a)
-        w = self.mapping.weights(a, self.person.prototypes, self.metric)
         rv = rotation_vector(R_out)
+        w = self.mapping.weights(a, self.person.prototypes, self.metric)
+        if self._response is not None:
+            looks_neutral = w.max() < self.config.dead_zone
+            if self._response.n >= PoseResponse.MIN_FRAMES:
+                w = self.mapping.weights(self._response.corrected(a, rv), self.person.prototypes, self.metric)
+            if looks_neutral:                      # after this frame's weights: the response of earlier frames
+                self._response.add_neutral(a, rv)
         if self._filt_w is not None:
             w = np.clip(self._filt_w(w, t_s), 0.0, 1.0)
             if self.config.filter_pose:
