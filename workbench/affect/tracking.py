@@ -588,6 +588,11 @@ class PoseResponse:
         self.n = 0
         self.N = np.zeros((n_basis, 3))
 
+    @property
+    def learned(self) -> bool:
+        """Enough neutral frames seen for the response to be used (before, it is zero)."""
+        return self.n >= self.MIN_FRAMES
+
     def corrected(self, a, rv) -> np.ndarray:
         """The intensities with the learned response to the rotation vector ``rv`` taken off."""
         return np.asarray(a, float) - self.N @ np.asarray(rv, float)
@@ -597,7 +602,7 @@ class PoseResponse:
         self.xx += np.outer(rv, rv)
         self.xa += np.outer(rv, np.asarray(a, float))
         self.n += 1
-        if self.n >= self.MIN_FRAMES:
+        if self.learned:
             self.N = np.linalg.solve(self.xx + self.ridge * np.eye(3), self.xa).T
 
 
@@ -741,7 +746,7 @@ class Tracker:
         w = self.mapping.weights(a, self.person.prototypes, self.metric)
         if self._response is not None:
             looks_neutral = w.max() < self.config.dead_zone
-            if self._response.n >= PoseResponse.MIN_FRAMES:
+            if self._response.learned:                 # else the correction is zero: no second fit
                 w = self.mapping.weights(self._response.corrected(a, rv), self.person.prototypes, self.metric)
             if looks_neutral:                      # after this frame's weights: the response of earlier frames
                 self._response.add_neutral(a, rv)
@@ -797,15 +802,20 @@ class TexturePoints:
         self.px = np.zeros((0, 2), np.float32)       # raw (distorted) px, as LK sees them
         self.tri = np.zeros(0, np.int64)
         self.bary = np.zeros((0, 3))
+        self._points = None
 
     def points(self):
-        """(the points on the neutral face (p, 3), the basis fields at them (k, p, 3)), head frame, mm."""
-        corners = self.faces[self.tri]                                   # (p, 3) vertex indices
-        return (np.einsum("pj,pjd->pd", self.bary, self.person.neutral_mm[corners]),
-                np.einsum("pj,kpjd->kpd", self.bary, self.person.basis_mm[:, corners]))
+        """(the points on the neutral face (p, 3), the basis fields at them (k, p, 3)), head frame, mm;
+        kept until the set of points changes (track's fit and refresh use the same)."""
+        if self._points is None:
+            corners = self.faces[self.tri]                               # (p, 3) vertex indices
+            self._points = (np.einsum("pj,pjd->pd", self.bary, self.person.neutral_mm[corners]),
+                            np.einsum("pj,kpjd->kpd", self.bary, self.person.basis_mm[:, corners]))
+        return self._points
 
     def _keep(self, ok) -> None:
         self.px, self.tri, self.bary = self.px[ok], self.tri[ok], self.bary[ok]
+        self._points = None
 
     def track(self, bgr):
         """(neutral points (p, 3), undistorted px (p, 2), fields (k, p, 3)) of the points found in this
@@ -870,4 +880,5 @@ class TexturePoints:
         self.px = np.vstack([self.px, new[good].astype(np.float32)])
         self.tri = np.r_[self.tri, hit["primitive_ids"].numpy()[good].astype(np.int64)]
         self.bary = np.vstack([self.bary, np.c_[1.0 - uvb.sum(1), uvb]])
+        self._points = None
         self.gray = gray
