@@ -101,3 +101,41 @@ def learn_mapping(intensities, truth_weights) -> np.ndarray:
         raise ValueError("learn_mapping: the true weights do not show every emotion independently "
                          f"(rank {np.linalg.matrix_rank(W)} of {len(EMOTIONS)}); use videos that show all six")
     return np.linalg.lstsq(W, A, rcond=None)[0].T
+
+
+def prototype_agreement(intensities, truth_weights, metrics, rotations=None) -> dict:
+    """How far each emotion's prototype is the same on different people (the scanned model's
+    expressions are the same on everyone, so disagreement is what the tracker sees differently).
+
+    Per person ``i`` (lists, one entry each): intensities (T_i, k), true weights (T_i, 6), the
+    person's :func:`displacement_metric` (k, k) and optionally the true head rotation vectors
+    (T_i, 3, rad). Returns emotion -> ``size_mm`` (each person's own prototype, root sum of
+    squares of its displacement over the landmarks), ``cosine`` (the smallest over pairs of people
+    and over both of their metrics: 1 = the same displacement), and with rotations
+    ``size_without_turn_mm``: the prototype learned beside a linear response to the rotation
+    (``a = W Q^T + r N^T``), i.e. what is left of it once the turns the emotion was shown at
+    are taken out."""
+    n = len(intensities)
+    if not (n == len(truth_weights) == len(metrics)) or (rotations is not None and len(rotations) != n):
+        raise ValueError("prototype_agreement: one intensities, truth_weights, metrics (and rotations) entry per person")
+    Qs = [learn_mapping(a, w) for a, w in zip(intensities, truth_weights)]
+    Qr = []
+    if rotations is not None:
+        for a, w, r in zip(intensities, truth_weights, rotations):
+            X = np.c_[np.asarray(w, float), _checks.as_array(r, "rotations", (len(w), 3))]
+            Qr.append(np.linalg.lstsq(X, np.asarray(a, float), rcond=None)[0][:len(EMOTIONS)].T)
+    out = {}
+    for k, e in enumerate(EMOTIONS):
+        L = [np.asarray(m, float) for m in metrics]
+        cos = [1.0]
+        for i in range(n):
+            for j in range(i + 1, n):
+                for M in (L[i], L[j]):
+                    p, q = M @ Qs[i][:, k], M @ Qs[j][:, k]
+                    cos.append(float(p @ q / max(np.linalg.norm(p) * np.linalg.norm(q), 1e-12)))
+        entry = {"size_mm": [round(float(np.linalg.norm(L[i] @ Qs[i][:, k])), 2) for i in range(n)],
+                 "cosine": round(min(cos), 3)}
+        if Qr:
+            entry["size_without_turn_mm"] = [round(float(np.linalg.norm(L[i] @ Qr[i][:, k])), 2) for i in range(n)]
+        out[e] = entry
+    return out

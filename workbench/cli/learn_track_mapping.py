@@ -10,7 +10,10 @@ weight 1) by least squares of the intensities on the videos' true weights, and w
 elsewhere). The file names the basis it was learned on (a fingerprint of the AU fields of
 ``meshes/emotions.json``): run this again whenever the emotion library changes, the tracker
 then ignores a stale file with a warning. ``measure_track.py`` reports the mapping
-cross-validated (learned on the other subjects) and in-sample.
+cross-validated (learned on the other subjects) and in-sample. With two or more subjects it also
+prints, and stores as ``agreement``, each subject's own prototype per emotion: its size (mm over
+the landmarks), how far the subjects agree in direction (cosine) and its size once a linear
+response to the true head rotation is learned beside it (``emotion_mapping.prototype_agreement``).
 """
 from __future__ import annotations
 
@@ -27,6 +30,7 @@ import numpy as np
 def main(argv=None) -> int:
     from workbench.affect import emotion_mapping as em
     from workbench.affect import tracking as tk
+    from workbench.conversions import rotation_vector
     from workbench.eval import tracking as mt
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -37,17 +41,27 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     config = tk.TrackerConfig()
-    A, W, names, person = [], [], [], None
+    A, W, R, metrics, names, person = [], [], [], [], [], None
     for s in mt.subjects(args.data):
         a, person = mt.raw_intensities(s, mt.reconstruction(s, args.work), config)
+        w, r = mt.read_truth(s)
         A.append(a)
-        W.append(mt.read_truth(s)[0][:len(a)])
+        W.append(w[:len(a)])
+        R.append(np.array([rotation_vector(x) for x in r[:len(a)]]))
+        metrics.append(tk.person_metric(person))
         names.append(s.name)
     Q = em.learn_mapping(np.concatenate(A), np.concatenate(W))
-    mt.write_mapping(args.out, Q, person, config.basis, names)
+    agreement = em.prototype_agreement(A, W, metrics, R) if len(A) > 1 else None
+    mt.write_mapping(args.out, Q, person, config.basis, names, agreement)
     for k, e in enumerate(tk.EMOTIONS):
         terms = [f"{Q[j, k]:+.2f} {n}" for j, n in enumerate(person.basis_names) if abs(Q[j, k]) >= 0.05]
         print(f"{e:9s}= " + " ".join(terms))
+    if agreement:
+        print("each person's own prototype (mm of landmark displacement, root sum of squares), the agreement of "
+              "their directions (cosine), and its size once the head's turn is learned beside it:")
+        for e, d in agreement.items():
+            print(f"  {e:9s} size {' / '.join(f'{x:.1f}' for x in d['size_mm'])} mm, cosine {d['cosine']:.2f}, "
+                  f"without the turn {' / '.join(f'{x:.1f}' for x in d['size_without_turn_mm'])} mm")
     print(f"wrote {args.out}")
     return 0
 

@@ -109,8 +109,9 @@ def raw_intensities(subject: Path, rdir: Path, config):
     return np.array([f.intensities for f in frames]), person
 
 
-def write_mapping(path: Path, Q, person, basis: str, learned_on: list) -> None:
-    """Write prototypes ``Q`` (k, 6) (``emotion_mapping.learn_mapping``) as a mapping file."""
+def write_mapping(path: Path, Q, person, basis: str, learned_on: list, agreement: dict | None = None) -> None:
+    """Write prototypes ``Q`` (k, 6) (``emotion_mapping.learn_mapping``) as a mapping file, with
+    ``emotion_mapping.prototype_agreement`` of the people it was learned on when given."""
     from workbench.affect.emotion_mapping import EMOTIONS
 
     io.write_json(path, {
@@ -124,6 +125,12 @@ def write_mapping(path: Path, Q, person, basis: str, learned_on: list) -> None:
         "basis": basis, "basis_names": list(person.basis_names), "fingerprint": person.fingerprint,
         "learned_on": learned_on,
         "prototypes": {e: [round(float(x), 4) for x in Q[:, k]] for k, e in enumerate(EMOTIONS)},
+        **({"agreement": {"what": "per emotion, each person's own prototype (emotion_mapping.prototype_agreement): "
+                                  "size_mm = its displacement over the fitted landmarks (root sum of squares, "
+                                  "in learned_on's order), cosine = the agreement of the people's directions (1 = "
+                                  "the same), size_without_turn_mm = its size learned beside a linear response to "
+                                  "the true head rotation",
+                          **agreement}} if agreement else {}),
     })
 
 
