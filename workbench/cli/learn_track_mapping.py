@@ -57,11 +57,7 @@ def main(argv=None) -> int:
         terms = [f"{Q[j, k]:+.2f} {n}" for j, n in enumerate(person.basis_names) if abs(Q[j, k]) >= 0.05]
         print(f"{e:9s}= " + " ".join(terms))
     if agreement:
-        print("each person's own prototype (mm of landmark displacement, root sum of squares), the agreement of "
-              "their directions (cosine), and its size once the head's turn is learned beside it:")
-        for e, d in agreement.items():
-            print(f"  {e:9s} size {' / '.join(f'{x:.1f}' for x in d['size_mm'])} mm, cosine {d['cosine']:.2f}, "
-                  f"without the turn {' / '.join(f'{x:.1f}' for x in d['size_without_turn_mm'])} mm")
+        print(mt.agreement_text(agreement))
     print(f"wrote {args.out}")
     return 0
 

@@ -134,6 +134,17 @@ def write_mapping(path: Path, Q, person, basis: str, learned_on: list, agreement
     })
 
 
+def agreement_text(agreement: dict) -> str:
+    """``emotion_mapping.prototype_agreement``'s figures, a line per emotion."""
+    lines = ["each person's own prototype (mm of landmark displacement, root sum of squares), the agreement of "
+             "their directions (cosine), and its size once the head's turn is learned beside it:"]
+    for e, d in agreement.items():
+        lines.append(f"  {e:9s} size {' / '.join(f'{x:.1f}' for x in d['size_mm'])} mm, cosine {d['cosine']:.2f}"
+                     + (f", without the turn {' / '.join(f'{x:.1f}' for x in d['size_without_turn_mm'])} mm"
+                        if "size_without_turn_mm" in d else ""))
+    return "\n".join(lines)
+
+
 def filter_lag_frames(filtered, unfiltered, max_lag: int = 6) -> int:
     """The shift (frames) that best aligns the filtered weights with the unfiltered ones."""
     f, u = np.asarray(filtered, float), np.asarray(unfiltered, float)
