@@ -39,3 +39,26 @@ def test_prototype_agreement_finds_the_emotion_two_people_show_differently_and_t
     assert "size_without_turn_mm" not in em.prototype_agreement(A, W, L)["happy"]
     with pytest.raises(ValueError, match="one intensities"):
         em.prototype_agreement(A, W, L[:1])
+
+
+def test_blend_weights_are_an_interpolation():
+    """Weights sum to at most 1 (neutral takes the rest): inside that, the box solution; two emotions
+    asked for at 0.8 each split the one unit between them; the optimum on the simplex face."""
+    from scipy.optimize import lsq_linear
+
+    rng = np.random.default_rng(3)
+    M = rng.normal(0, 1, (60, 6))
+    b = M @ np.array([0.3, 0.0, 0.2, 0.0, 0.1, 0.0])
+    np.testing.assert_allclose(em.blend_weights(M, b), lsq_linear(M, b, bounds=(0, 1)).x, atol=1e-9)
+    E = np.zeros((60, 6))
+    E[:6, :6] = 10.0 * np.eye(6)                                   # orthogonal emotions of equal size
+    w = em.blend_weights(E, E @ np.array([0.8, 0.8, 0, 0, 0, 0]))
+    np.testing.assert_allclose(w, [0.5, 0.5, 0, 0, 0, 0], atol=1e-5)
+    b = M @ np.array([0.9, 0.7, 0.0, 0.4, 0.0, 0.0]) + rng.normal(0, 0.05, 60)
+    w = em.blend_weights(M, b)
+    box = lsq_linear(M, b, bounds=(0, 1)).x
+    assert box.sum() > 1.5 and abs(w.sum() - 1.0) < 1e-5 and w.min() >= 0.0
+    # no point of the simplex face does better (a dense random sample of it)
+    cand = rng.dirichlet(np.ones(6) * 0.5, 20000)
+    best = np.min(np.sum((cand @ M.T - b) ** 2, axis=1))
+    assert np.sum((M @ w - b) ** 2) <= best + 1e-6

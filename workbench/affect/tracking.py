@@ -39,8 +39,9 @@ Per frame (:class:`Tracker`):
 4. **Emotion weights from the intensities** (``mapping``, :func:`load_mapping`): the intensities
    are taken relative to the person's neutral, their mean over the first ``neutral_frames``
    frames with a face (the sender starts with a neutral face, as the paper's driver sits down);
-   the weights in [0, 1] are then the bounded least-squares fit of that displacement by six
-   emotion prototypes, compared in millimetres on the landmarks
+   the weights (each >= 0, summing to at most 1: an interpolation with the neutral face) are then
+   the bounded least-squares fit of that displacement by six emotion prototypes, compared in
+   millimetres on the landmarks
    (``affect.emotion_mapping``). The prototypes are learned on the dev videos by
    ``pipelines/learn_track_mapping.py`` (``workbench/affect/track_mapping.json``; it names the
    basis it was learned on by a fingerprint and is ignored, with a warning, when the basis has
