@@ -355,6 +355,7 @@ def test_rendered_clip_round_trip(sample_recon):
     with tk.Tracker(person, cam.K, cam.dist_coeffs, tk.Mapping(None, "prototypes"), cfg, cam.image_size_px) as tr:
         out = [tr.step(f, i / 15) for i, f in enumerate(frames)]
     assert all(f.found for f in out)
+    assert all(f.weights.min() >= 0 and f.weights.sum() <= 1 + 1e-9 for f in out)     # a blend with neutral
     err = [rotation_angle_deg(f.R_camera, R) for f, (_, R) in zip(out, truth)]
     # MediaPipe on renders: ~1.5 deg at rest, up to ~4 deg on the first smiling frames turned 8 deg
     assert max(err) < 4.5 and np.median(err) < 2.5, np.round(err, 2)

@@ -753,6 +753,7 @@ class Tracker:
                 self._response.add_neutral(a, rv)
         if self._filt_w is not None:
             w = np.clip(self._filt_w(w, t_s), 0.0, 1.0)
+            w /= max(1.0, float(w.sum()))          # each weight filtered alone may overshoot the sum's bound
             if self.config.filter_pose:
                 rv = self._filt_r(rv, t_s)
         w = dead_zone(w, self.config.dead_zone)
