@@ -147,9 +147,9 @@ def prototype_agreement(intensities, truth_weights, metrics, rotations=None) -> 
         for a, w, r in zip(intensities, truth_weights, rotations):
             X = np.c_[np.asarray(w, float), _checks.as_array(r, "rotations", (len(w), 3))]
             Qr.append(np.linalg.lstsq(X, np.asarray(a, float), rcond=None)[0][:len(EMOTIONS)].T)
+    L = [np.asarray(m, float) for m in metrics]
     out = {}
     for k, e in enumerate(EMOTIONS):
-        L = [np.asarray(m, float) for m in metrics]
         cos = [1.0]
         for i in range(n):
             for j in range(i + 1, n):

@@ -30,7 +30,6 @@ import numpy as np
 def main(argv=None) -> int:
     from workbench.affect import emotion_mapping as em
     from workbench.affect import tracking as tk
-    from workbench.conversions import rotation_vector
     from workbench.eval import tracking as mt
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -41,17 +40,15 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     config = tk.TrackerConfig()
-    A, W, R, metrics, names, person = [], [], [], [], [], None
+    A, truths, persons, names = [], [], [], []
     for s in mt.subjects(args.data):
         a, person = mt.raw_intensities(s, mt.reconstruction(s, args.work), config)
-        w, r = mt.read_truth(s)
         A.append(a)
-        W.append(w[:len(a)])
-        R.append(np.array([rotation_vector(x) for x in r[:len(a)]]))
-        metrics.append(tk.person_metric(person))
+        truths.append(mt.read_truth(s))
+        persons.append(person)
         names.append(s.name)
-    Q = em.learn_mapping(np.concatenate(A), np.concatenate(W))
-    agreement = em.prototype_agreement(A, W, metrics, R) if len(A) > 1 else None
+    Q = em.learn_mapping(np.concatenate(A), np.concatenate([W[:len(a)] for a, (W, _) in zip(A, truths)]))
+    agreement = mt.subjects_agreement(A, truths, persons) if len(A) > 1 else None
     mt.write_mapping(args.out, Q, person, config.basis, names, agreement)
     for k, e in enumerate(tk.EMOTIONS):
         terms = [f"{Q[j, k]:+.2f} {n}" for j, n in enumerate(person.basis_names) if abs(Q[j, k]) >= 0.05]

@@ -33,7 +33,7 @@ import numpy as np
 from workbench import io
 from workbench.eval.reference import sift_reference_s
 from workbench.eval.tracking import (CLASSES, agreement_text, evaluate, filter_lag_frames, raw_intensities, read_truth,
-                                     reconstruction, subjects, track, write_mapping)
+                                     reconstruction, subjects, subjects_agreement, track, write_mapping)
 
 
 def _confusion_text(conf) -> str:
@@ -47,7 +47,6 @@ def _confusion_text(conf) -> str:
 def main(argv=None) -> int:
     from workbench.affect import emotion_mapping as em
     from workbench.affect import tracking as tk
-    from workbench.conversions import rotation_vector
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "expression_dev")
@@ -105,10 +104,8 @@ def main(argv=None) -> int:
             if label != "prototypes (nothing learned)":
                 print(_confusion_text(ev["confusion"]))
     if len(subs) > 1:
-        ag = em.prototype_agreement([raw[s.name] for s in subs], [truth[s.name][0][:len(raw[s.name])] for s in subs],
-                                    [tk.person_metric(persons[s.name]) for s in subs],
-                                    [np.array([rotation_vector(r) for r in truth[s.name][1][:len(raw[s.name])]])
-                                     for s in subs])
+        ag = subjects_agreement([raw[s.name] for s in subs], [truth[s.name] for s in subs],
+                                [persons[s.name] for s in subs])
         report["prototype_agreement"] = {"people": [s.name for s in subs], **ag}
         print(f"\n=== the prototypes of {', '.join(s.name for s in subs)}")
         print(agreement_text(ag))

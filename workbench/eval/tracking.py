@@ -134,6 +134,18 @@ def write_mapping(path: Path, Q, person, basis: str, learned_on: list, agreement
     })
 
 
+def subjects_agreement(raw: list, truths: list, persons: list) -> dict:
+    """``emotion_mapping.prototype_agreement`` of dev subjects: per subject its raw intensities
+    (:func:`raw_intensities`), its :func:`read_truth` (weights, rotations) and its person model."""
+    from workbench.affect.emotion_mapping import prototype_agreement
+    from workbench.affect.tracking import person_metric
+    from workbench.conversions import rotation_vector
+
+    return prototype_agreement(raw, [W[:len(a)] for a, (W, _) in zip(raw, truths)],
+                               [person_metric(p) for p in persons],
+                               [np.array([rotation_vector(r) for r in R[:len(a)]]) for a, (_, R) in zip(raw, truths)])
+
+
 def agreement_text(agreement: dict) -> str:
     """``emotion_mapping.prototype_agreement``'s figures, a line per emotion."""
     lines = ["each person's own prototype (mm of landmark displacement, root sum of squares), the agreement of "
