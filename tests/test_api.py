@@ -40,6 +40,14 @@ def test_reconstruct_texture_is_the_pipelines(rec, repo_root, tmp_path):
     assert np.array_equal(io.read_image_rgb(tmp_path / "face_texture.png"), np.asarray(rec.mesh.textures[0]))
     v, f = meshio.read_ply_mesh(tmp_path / "face.ply")
     assert np.allclose(v, np.asarray(rec.mesh.vertices), atol=1e-5) and np.array_equal(f, np.asarray(rec.mesh.triangles))
+    # the sender's neutral reference travels with the reconstruction: the left image and its camera
+    import json
+
+    cap = io.read_capture(repo_root / "samples" / "sample_capture")
+    nv = json.loads((tmp_path / "params.json").read_text())["neutral_view"]
+    assert np.array_equal(io.read_image_rgb(tmp_path / nv["file"]), cap.left_rgb)
+    assert np.allclose(nv["K"], cap.calib.K_left) and np.allclose(nv["dist"], cap.calib.dist_left)
+    assert nv["image_size"] == list(cap.calib.image_size_px)
 
 
 def test_reconstruct_options_and_rejects(repo_root):

@@ -289,7 +289,21 @@ def params_json(rec: Reconstruction, capture: Capture, config: ReconstructConfig
 # ----------------------------------------------------------------------------- the output folder
 
 RESULT_FILES = ("face.ply", "sparse.ply", "fill.ply", "params.json", "timings.json", "face.obj", "face.mtl",
-                "face_texture.png", "report.html", "landmarks.json", "landmarks.png")
+                "face_texture.png", "report.html", "landmarks.json", "landmarks.png", "neutral_view.png")
+NEUTRAL_VIEW_FILE = "neutral_view.png"
+
+
+def neutral_view(capture: Capture) -> tuple[np.ndarray, dict]:
+    """(the capture's left image, its params.json entry): the sender's reference of the neutral face
+    at the reconstruction's pose, kept with the reconstruction so that ``track`` calibrates its
+    landmarks on it without the capture folder. The whole image, raw pixels: MediaPipe's landmarks
+    on a crop of it moved by 1.1 px (median) on the dev captures, which moved the tracker's figures
+    by several points."""
+    cal = capture.calib
+    return capture.left_rgb, {"file": NEUTRAL_VIEW_FILE, "image_size": [int(v) for v in cal.image_size_px],
+                              "K": np.asarray(cal.K_left).tolist(), "dist": np.asarray(cal.dist_left).tolist(),
+                              "note": "the capture's left image (raw pixels); the sender calibrates its landmarks "
+                                      "on it (workbench.affect.video_tracking)"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -384,8 +398,10 @@ def reconstruct_folder(capture_dir, out_dir, matcher: str = "relaxation", fit: s
         timings["texture"] = time.perf_counter() - t1
     if auto is not None:
         timings["landmarks_auto"] = t_lm
+    view, params["neutral_view"] = neutral_view(capture)
     with io.staged_output(out_dir, (*RESULT_FILES, "error.json")) as tmp:
         ReconstructionFiles.of(rec, params, timings, textured).write(tmp, t_start=t0)
+        io.write_image_rgb(tmp / NEUTRAL_VIEW_FILE, view)
         if auto is not None:
             from workbench.acquire.landmarks_auto import landmarks_json, overlay_image
 

@@ -382,7 +382,7 @@ def test_turn_calibration_follows_the_landmarks_as_the_head_turns(sample_recon):
     rec = read_fitted_face(sample_recon[0])
     cfg = tk.TrackerConfig(min_cutoff_hz=None, basis="emotion")
     person = vt.build_person(rec, cfg, capture_dir=sample_recon[1])
-    assert person.pose_gradient_mm is not None and "turns: renders" in person.calibration
+    assert person.pose_gradient_mm is not None and "turns: renders" in person.calibration_text
     assert np.isfinite(person.pose_gradient_mm).all()
     np.testing.assert_array_equal(person.landmarks_at(np.eye(3)), person.landmarks_mm)
     cam = vt.default_camera(rec, sample_recon[1])
@@ -404,6 +404,37 @@ def test_turn_calibration_follows_the_landmarks_as_the_head_turns(sample_recon):
     plain, turned = err[False], err[True]
     # measured: mean 2.09 -> 1.72 deg (the gradient negated: 2.55, doubled: 2.36)
     assert turned.mean() < 0.95 * plain.mean() and turned.max() < 3.0, (plain.round(2), turned.round(2))
+
+
+def test_neutral_view_stands_in_for_a_capture_that_moved(sample_recon, tmp_path, caplog):
+    """A reconstruction whose capture folder cannot be found calibrates on its own neutral_view.png,
+    exactly as on the capture (the same image); without either, the first video frame does, with a
+    warning that names the missing capture; a view that does not match its camera is an error."""
+    import json
+    import shutil
+
+    from workbench import io
+
+    rdir, cap = sample_recon
+    moved = tmp_path / "moved"
+    shutil.copytree(rdir, moved)
+    params = json.loads((moved / "params.json").read_text())
+    params["capture_dir"] = "gone/capture"
+    (moved / "params.json").write_text(json.dumps(params))
+    cfg = tk.TrackerConfig(basis="emotion", pose_calibration_deg=None)
+    rec = read_fitted_face(moved)
+    on_capture = vt.build_person(rec, cfg, capture_dir=cap)
+    on_view = vt.build_person(rec, cfg)
+    assert on_view.calibration.startswith("the reconstruction's neutral_view.png")
+    np.testing.assert_allclose(on_view.landmarks_mm, on_capture.landmarks_mm, atol=1e-9)
+    assert np.abs(on_view.landmarks_mm - on_view.neutral_mm).max() > 0.5      # calibrated, not the bare surface
+    (moved / "neutral_view.png").unlink()
+    with caplog.at_level("WARNING", logger="workbench"):
+        bare = vt.build_person(read_fitted_face(moved), cfg)
+    assert bare.calibration == "none" and "gone/capture" in caplog.text and "--capture" in caplog.text
+    io.write_image_rgb(moved / "neutral_view.png", np.zeros((40, 60, 3), np.uint8))
+    with pytest.raises(io.CaptureError, match="neutral_view.png.*60x40.*reconstruct the capture again"):
+        vt.build_person(read_fitted_face(moved), cfg)
 
 
 def test_no_face_frames_hold_the_last_values(sample_recon):

@@ -241,6 +241,7 @@ class PersonModel:
     cam_R        : (3, 3) camera_from_template rotation (face frame <-> camera frame)
     pose_gradient_mm : (n, 3, 3) how the landmark model moves with the head's rotation vector, mm
                    per radian (:func:`pose_gradient`), or None
+    turn_calibration : how ``pose_gradient_mm`` was found ("" when None)
     """
 
     neutral_mm: np.ndarray
@@ -253,6 +254,12 @@ class PersonModel:
     cam_R: np.ndarray
     template_variant: str = "full"
     pose_gradient_mm: np.ndarray | None = None
+    turn_calibration: str = ""
+
+    @property
+    def calibration_text(self) -> str:
+        """Both calibrations in words (track.json ``method.landmark_calibration``)."""
+        return self.calibration + (f"; turns: {self.turn_calibration}" if self.turn_calibration else "")
 
     @property
     def centre_mm(self) -> np.ndarray:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench import io
+from workbench import _checks, io
 from workbench.acquire.landmarks_auto import LandmarkDetector
 from workbench.affect import tracking as tk, video_source
 from workbench.affect.emotion_mapping import MAPPING_FILE, load_mapping
@@ -153,7 +153,7 @@ def track_document(video: Path, rec, person, camera, config, mapping, res: dict,
                  "R_camera (X - c) + c, relative to the head's pose in the reconstruction; pose_deg: "
                  "workbench.telepresence.pose_matrix(yaw, pitch, roll) = the same rotation in the face frame",
         "method": {"landmarks": "MediaPipe face mesh 0.10 (tracking mode), face oval left out",
-                   "landmark_calibration": res["person"].calibration, "basis": config.basis,
+                   "landmark_calibration": res["person"].calibration_text, "basis": config.basis,
                    "basis_names": list(person.basis_names), "mapping": mapping.source,
                    "filter": ("none" if config.min_cutoff_hz is None else
                               f"one-euro on the weights, min cutoff {config.min_cutoff_hz} Hz, beta {config.beta}"
@@ -180,12 +180,15 @@ def track_document(video: Path, rec, person, camera, config, mapping, res: dict,
 
 
 def capture_dir_of(rdir: Path, params: dict) -> Path | None:
-    """The capture folder a reconstruction names (params.json ``capture_dir``, relative to it), or None."""
+    """The capture folder a reconstruction names (params.json ``capture_dir``), or None: relative to
+    the reconstruction, else to the working directory (``io.display_path`` writes one or the other)."""
     rec = params.get("capture_dir")
     if not rec:
         return None
-    cand = Path(rdir) / rec
-    return cand if (cand / "calib.json").is_file() else None
+    for cand in (Path(rdir) / rec, Path(rec)):
+        if (cand / "calib.json").is_file():
+            return cand
+    return None
 
 
 def default_camera(rec, capture_dir=None) -> Camera:
@@ -199,11 +202,35 @@ def default_camera(rec, capture_dir=None) -> Camera:
     return cal.camera("left", name="reconstruction's left camera (capture calib.json)")
 
 
+def neutral_view_of(rdir: Path, params: dict):
+    """(RGB image, K, dist, image size (w, h)) of the reconstruction's own ``neutral_view.png``
+    (``pipeline.neutral_view``), or None when it has none."""
+    nv = params.get("neutral_view")
+    if not nv or not (Path(rdir) / str(nv.get("file", ""))).is_file():
+        return None
+    path = Path(rdir) / nv["file"]
+    try:
+        K = _checks.as_array(nv["K"], "neutral_view K", (3, 3))
+        dist = _checks.as_array(nv["dist"], "neutral_view dist", (5,))
+        size = tuple(int(x) for x in nv["image_size"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise io.CaptureError(f"{Path(rdir).name}/params.json: 'neutral_view' needs K (3x3), dist (5) and image_size "
+                              f"({exc}); reconstruct the capture again", field="neutral_view") from exc
+    img = io.read_image_rgb(path)
+    if (img.shape[1], img.shape[0]) != size:
+        raise io.CaptureError(f"{Path(rdir).name}/{nv['file']}: {img.shape[1]}x{img.shape[0]} px but params.json "
+                              f"neutral_view image_size is {size[0]}x{size[1]}; reconstruct the capture again",
+                              file=path)
+    return img, K, dist, size
+
+
 def build_person(rec, config: TrackerConfig | None = None, library=None,
                  capture_dir=None) -> PersonModel:
-    """The person's model of a reconstruction (``affect.library.FittedFace``), landmarks calibrated on the capture's left image (``capture_dir``,
-    default the one params.json names) when it is there (else left for the first video frame;
-    module docstring, step 2)."""
+    """The person's model of a reconstruction (``affect.library.FittedFace``), landmarks calibrated on
+    the neutral face at the reconstruction's pose as the left camera saw it: the capture's left
+    image (``capture_dir``), else the reconstruction's own ``neutral_view.png`` (a crop of it),
+    else the capture params.json names; without any, left for the first video frame (module
+    docstring, step 2). Then for the head's turns, on renders of the avatar (its texture)."""
     from workbench.affect import library as affect
 
     config = config or TrackerConfig()
@@ -212,35 +239,47 @@ def build_person(rec, config: TrackerConfig | None = None, library=None,
         raise StageError("track", f"the tracker needs the 'full' template (468 vertices = MediaPipe's landmarks); "
                          f"this reconstruction uses {rec.template.variant!r} ({rec.template.n_vertices} vertices)")
     person = person_model(rec.template, library, rec.vertices_cam_mm, rec.sim, config.basis)
-    cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rec.params.path.parent, rec.params.data)
-    if cdir is None:
-        return person
-    if not (cdir / "left.png").is_file() or not (cdir / "calib.json").is_file():
-        raise io.CaptureError(f"{cdir}: not a capture folder (left.png, calib.json)", file=cdir)
-    cal = io.read_calibration(cdir / "calib.json")
-    img = io.read_image_rgb(cdir / "left.png")
+    rdir = rec.params.path.parent
+    view = None
+    if capture_dir is None:
+        view = neutral_view_of(rdir, rec.params.data)
+    if view is not None:
+        img, K, dist, size = view
+        source = "the reconstruction's neutral_view.png (capture left image, neutral, reconstruction pose)"
+    else:
+        cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rdir, rec.params.data)
+        if cdir is None:
+            if rec.params.data.get("capture_dir"):
+                log.warning("track: %s has no neutral_view.png and the capture its params.json names (%s) is not "
+                            "found; the first video frame calibrates the landmarks and their turns are not "
+                            "calibrated (pass --capture CAPTURE_DIR, or reconstruct again)", rec.name,
+                            rec.params.data["capture_dir"])
+            return person
+        if not (cdir / "left.png").is_file() or not (cdir / "calib.json").is_file():
+            raise io.CaptureError(f"{cdir}: not a capture folder (left.png, calib.json)", file=cdir)
+        cal = io.read_calibration(cdir / "calib.json")
+        img, K, dist, size = io.read_image_rgb(cdir / "left.png"), cal.K_left, cal.dist_left, cal.image_size_px
+        source = "capture left image (neutral, reconstruction pose)"
     det = LandmarkDetector(static=True, min_detection_confidence=config.min_detection_confidence)
     try:
         lm = det(np.ascontiguousarray(img[:, :, ::-1]))
         if lm is None:
-            log.warning("track: no face found in the capture's left.png; the first video frame calibrates the "
-                        "landmarks")
+            log.warning("track: no face found in %s; the first video frame calibrates the landmarks", source)
             return person
-        lm = undistort_px(lm, cal.K_left, cal.dist_left)
-        person = person.with_landmarks(calibrate_landmarks(person, lm, cal.K_left), "capture left image (neutral, "
-                                       "reconstruction pose)")
-        tex_path = rec.params.path.parent / "face_texture.png"
+        lm = undistort_px(lm, K, dist)
+        person = person.with_landmarks(calibrate_landmarks(person, lm, K), source)
+        tex_path = rdir / "face_texture.png"
         if config.pose_calibration_deg is None or not tex_path.is_file():
             return person
-        G = pose_gradient(person, rec.template.faces, rec.template.uvs, io.read_image_rgb(tex_path), cal.K_left,
-                          cal.image_size_px, config.pose_calibration_deg, det)
+        G = pose_gradient(person, rec.template.faces, rec.template.uvs, io.read_image_rgb(tex_path), K, size,
+                          config.pose_calibration_deg, det)
     finally:
         det.close()
     if G is None:
         log.warning("track: no face found in a turned render of the avatar; the landmarks are not calibrated for turns")
         return person
-    return dataclasses.replace(person, pose_gradient_mm=G, calibration=person.calibration + f"; turns: renders "
-                               f"of the avatar at +-{config.pose_calibration_deg:g} deg")
+    return dataclasses.replace(person, pose_gradient_mm=G, turn_calibration=f"renders of the avatar at "
+                               f"+-{config.pose_calibration_deg:g} deg")
 
 
 def prepare_sender(rdir, calib=None, capture=None, config: TrackerConfig | None = None, mapping_path="default"):

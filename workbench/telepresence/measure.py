@@ -137,7 +137,7 @@ def track_sender(rdir: Path, video: Path, calib: Path | None, capture: Path | No
     anim = Animation(int(fps_out or max(1, round(fps))), W, P, states)
     doc = {"video": video.name, "reconstruct_dir": rec.name, "fps": fps, "n_frames": len(frames),
            "duration_s": len(frames) / fps, "found_frames": int(sum(f.found for f in frames)), "warnings": warnings,
-           "method": {"landmark_calibration": res["person"].calibration, "basis": config.basis,
+           "method": {"landmark_calibration": res["person"].calibration_text, "basis": config.basis,
                       "mapping": mapping.source},
            "speed": {"track_s_over_video_s": sum(res["timings_s"].values()) / (len(frames) / fps)},
            "frames": vt.frame_records(frames)}
