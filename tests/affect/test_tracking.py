@@ -427,11 +427,17 @@ def test_neutral_view_stands_in_for_a_capture_that_moved(sample_recon, tmp_path,
     on_view = vt.build_person(rec, cfg)
     assert on_view.calibration.startswith("the reconstruction's neutral_view.png")
     np.testing.assert_allclose(on_view.landmarks_mm, on_capture.landmarks_mm, atol=1e-9)
+    cam, cam_cap = vt.default_camera(rec), vt.default_camera(rec, cap)       # the video camera by default
+    np.testing.assert_allclose(cam.K, cam_cap.K)
+    np.testing.assert_allclose(cam.dist_coeffs, cam_cap.dist_coeffs)
+    assert cam.image_size_px == cam_cap.image_size_px
     assert np.abs(on_view.landmarks_mm - on_view.neutral_mm).max() > 0.5      # calibrated, not the bare surface
     (moved / "neutral_view.png").unlink()
     with caplog.at_level("WARNING", logger="workbench"):
         bare = vt.build_person(read_fitted_face(moved), cfg)
     assert bare.calibration == "none" and "gone/capture" in caplog.text and "--capture" in caplog.text
+    with pytest.raises(io.CaptureError, match="--calib CALIB_JSON"):
+        vt.default_camera(read_fitted_face(moved))
     io.write_image_rgb(moved / "neutral_view.png", np.zeros((40, 60, 3), np.uint8))
     with pytest.raises(io.CaptureError, match="neutral_view.png.*60x40.*reconstruct the capture again"):
         vt.build_person(read_fitted_face(moved), cfg)

@@ -192,14 +192,25 @@ def capture_dir_of(rdir: Path, params: dict) -> Path | None:
 
 
 def default_camera(rec, capture_dir=None) -> Camera:
-    """The left camera (its capture's calib.json) of a reconstruction (``affect.library.FittedFace``)."""
-    cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rec.params.path.parent, rec.params.data)
-    if cdir is None:
-        raise io.CaptureError(f"{rec.name}/params.json: its 'capture_dir' does not lead to a capture folder, so the "
-                              "video camera is unknown: pass --calib CALIB_JSON (image_size, K, dist)",
-                              field="capture_dir")
-    cal = io.read_calibration(cdir / "calib.json")
-    return cal.camera("left", name="reconstruction's left camera (capture calib.json)")
+    """The left camera of a reconstruction (``affect.library.FittedFace``): its capture's calib.json
+    (``capture_dir``, default the one params.json names), else the camera of its ``neutral_view``."""
+    rdir = rec.params.path.parent
+    cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rdir, rec.params.data)
+    if cdir is not None:
+        cal = io.read_calibration(cdir / "calib.json")
+        return cal.camera("left", name="reconstruction's left camera (capture calib.json)")
+    view = neutral_view_of(rdir, rec.params.data)
+    if view is None:
+        raise io.CaptureError(f"{rec.name}/params.json: its 'capture_dir' does not lead to a capture folder and it "
+                              "has no 'neutral_view', so the video camera is unknown: pass --calib CALIB_JSON "
+                              "(image_size, K, dist)", field="capture_dir")
+    _, K, dist, size = view
+    try:
+        return Camera(K, image_size_px=size, dist_coeffs=dist, name="reconstruction's left camera (params.json "
+                      "neutral_view)")
+    except ValueError as exc:
+        raise io.CaptureError(f"{rec.name}/params.json: 'neutral_view' camera: {exc}; reconstruct the capture "
+                              f"again", field="neutral_view") from exc
 
 
 def neutral_view_of(rdir: Path, params: dict):
