@@ -507,3 +507,25 @@ def test_dev_video_of_someone_else_warns(dev_data, tmp_path):
         doc = json.loads((out / "track.json").read_text())
         warned = any("someone else" in w for w in doc["warnings"])
         assert warned == (recon_of != video_of), (recon_of.name, video_of.name, doc["rigid_residual_over_eye_distance"])
+
+
+def test_measure_reuses_a_reconstruction_only_of_the_same_capture(sample_recon, tmp_path):
+    """measure_track's WORK/<subject> is rebuilt when it holds another capture's reconstruction
+    (another data set's subject_01 is another person), kept when it is this capture's."""
+    import shutil
+
+    from workbench import io
+    from workbench.eval import tracking as mt
+
+    rdir, cap = sample_recon
+    subject = tmp_path / "data" / "subject_01"
+    shutil.copytree(cap, subject / "capture")
+    work = tmp_path / "work"
+    shutil.copytree(rdir, work / "subject_01")
+    stamp = (work / "subject_01" / "face.ply").stat().st_mtime_ns
+    assert mt.reconstruction(subject, work) == work / "subject_01"
+    assert (work / "subject_01" / "face.ply").stat().st_mtime_ns == stamp          # this capture's: reused
+    left = io.read_image_rgb(subject / "capture" / "left.png")
+    io.write_image_rgb(work / "subject_01" / "neutral_view.png", left[:, ::-1].copy())   # another person's
+    mt.reconstruction(subject, work)
+    assert np.array_equal(io.read_image_rgb(work / "subject_01" / "neutral_view.png"), left)

@@ -64,6 +64,8 @@ def test_track_writes_json_and_html(recon, clip, tmp_path):
     assert abs(f["pose_deg"]["yaw"] - 6.0) < 4.0          # the clip turns 6 deg there
     assert doc["found_frames"] == 12 and doc["warnings"] == []
     assert "first 5 frames" in doc["method"]["neutral_reference"]
+    sp = doc["speed"]        # the whole command includes start-up and the filmstrip: more than the tracking
+    assert sp["command_s_over_video_s"] > sp["track_s_over_video_s"] > sum(sp["stages_over_video_s"].values()) * 0.9
     page = (out / "track.html").read_text()
     assert "Emotion weights" in page and "filmstrip.png" in page and "fraction of real time" in page
     assert (out / "filmstrip.png").stat().st_size > 10_000

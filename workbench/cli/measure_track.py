@@ -14,7 +14,9 @@ the same run as the machine's reference.
 
 The emotion mapping is learned on the dev videos (``learn_track_mapping.py``), so it is measured
 cross-validated: learned on every other subject, tested on this one. The in-sample figures (learned
-on the same subject) and the library's prototypes (nothing learned) are printed beside it.
+on the same subject), the shipped mapping's (``track_mapping.json``, what ``track`` uses: on people
+other than the dev set's, the figure that counts; on the dev videos it includes this subject) and
+the library's prototypes (nothing learned) are printed beside it.
 
 The measurement is ``workbench.eval.tracking``. Clear frames (the issue's rule): one true weight >= 0.6 and the others < 0.1, or all < 0.05
 (neutral); ours: the largest weight if >= 0.3, else neutral.
@@ -79,7 +81,10 @@ def main(argv=None) -> int:
         sift = sift_reference_s(io.read_capture(s / "capture"))
         rows = {}
         metric = tk.person_metric(persons[s.name])
-        for label, mp in (("cross-validated", cv_path), ("in-sample", in_path), ("prototypes (nothing learned)", None)):
+        shipped = em.load_mapping(persons[s.name], em.MAPPING_FILE)
+        runs = (("cross-validated", cv_path), ("in-sample", in_path), ("shipped", em.MAPPING_FILE),
+                ("prototypes (nothing learned)", None))
+        for label, mp in runs:
             frames, sec, dur, stages, _ = track(s, rdirs[s.name], config, mp)
             ev = evaluate(frames, *truth[s.name])
             ev["track_over_real_time"] = sec / dur
@@ -94,14 +99,15 @@ def main(argv=None) -> int:
         print(f"\n=== {s.name}: {rows['cross-validated']['frames']} frames; SIFT reference {sift * 1000:.0f} ms "
               "(machine shared with other jobs)")
         for label, ev in rows.items():
-            print(f"-- mapping {label}: found {ev['found']}/{ev['frames']}, clear-frame accuracy "
+            what = f" (what track uses: {shipped.source})" if label == "shipped" else ""
+            print(f"-- mapping {label}{what}: found {ev['found']}/{ev['frames']}, clear-frame accuracy "
                   f"{100 * ev['clear_accuracy']:.1f} % of {ev['clear_frames']}, correlation median "
                   f"{ev['correlation_median']:.2f} (" + ", ".join(f"{e} {c:.2f}" for e, c in ev["correlation"].items())
                   + f"), rotation error median {ev['rotation_error_deg_median']:.2f} deg, p90 "
                   f"{ev['rotation_error_deg_p90']:.2f} deg; track {ev['track_over_real_time']:.2f} x real time "
                   f"({ev['track_over_sift']:.2f} x SIFT per frame)"
                   + (f"; weight filter lag {ev['filter_lag_frames']} frames" if "filter_lag_frames" in ev else ""))
-            if label != "prototypes (nothing learned)":
+            if mp is not None:
                 print(_confusion_text(ev["confusion"]))
     if len(subs) > 1:
         ag = subjects_agreement([raw[s.name] for s in subs], [truth[s.name] for s in subs],

@@ -43,8 +43,9 @@ FILMSTRIP_FRAMES = 8
 def run(video: Path, rdir: Path, out: Path, calib: Path | None = None, capture: Path | None = None,
         config=None, mapping_path="default") -> dict:
     """Track and write DIR's files (built in a temporary folder beside it, moved in when all succeeded)."""
+    t_start = time.perf_counter()             # before the lazy imports: they are part of the command's time
     with io.staged_output(out, (*RESULT_FILES, "error.json")) as tmp:
-        result = _run(Path(video), Path(rdir), tmp, calib, capture, config, mapping_path)
+        result = _run(Path(video), Path(rdir), tmp, calib, capture, config, mapping_path, t_start)
     return result
 
 
@@ -60,7 +61,7 @@ def _avatar(rec, texture):
     return lambda weights, pose_deg: draw(tp.shown(model, face_mm, weights, pose_deg, state))
 
 
-def _run(video: Path, rdir: Path, out: Path, calib, capture, config, mapping_path) -> dict:
+def _run(video: Path, rdir: Path, out: Path, calib, capture, config, mapping_path, t_start: float) -> dict:
     from workbench.affect import tracking as tk, video_source
     from workbench.affect import video_tracking as vt
     from workbench.report.track import filmstrip, track_report
@@ -85,9 +86,13 @@ def _run(video: Path, rdir: Path, out: Path, calib, capture, config, mapping_pat
         io.write_image_rgb(out / "filmstrip.png", strip)
     timings["filmstrip"] = time.perf_counter() - t1
     doc = vt.track_document(video, rec, person, camera, config, mapping, res, warnings)
-    io.write_json(out / "track.json", doc)
     timings["total"] = time.perf_counter() - t_all
+    doc["speed"]["command_s_over_video_s"] = (time.perf_counter() - t_start) / doc["duration_s"]
+    doc["speed"]["command_note"] = ("the whole command over the video's duration: loading the modules and the "
+                                    "reconstruction, the landmark calibration, tracking and the filmstrip; a "
+                                    "live sender pays the start-up once")
     track_report(out, doc, res["frames"], strip is not None, texture is not None, timings)
+    io.write_json(out / "track.json", doc)
     return doc
 
 
@@ -122,7 +127,9 @@ def main(argv=None) -> int:
 
         return fail("track", exc, args.out, RESULT_FILES)
     print(f"{doc['n_frames']} frames, face found on {doc['found_frames']}, tracked at "
-          f"{doc['speed']['track_s_over_video_s']:.2f}x real time; wrote {args.out}/track.json and track.html")
+          f"{doc['speed']['track_s_over_video_s']:.2f}x real time (the whole command "
+          f"{doc['speed']['command_s_over_video_s']:.2f}x, with start-up and filmstrip); wrote {args.out}/track.json "
+          "and track.html")
     return 0
 
 

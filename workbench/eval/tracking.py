@@ -31,13 +31,25 @@ def subjects(data: Path) -> list:
 
 
 def reconstruction(subject: Path, work: Path) -> Path:
-    """WORK/<subject>: the capture reconstructed (reused when present)."""
+    """WORK/<subject>: the capture reconstructed, reused only when it was made from this capture
+    (its ``neutral_view.png`` is the capture's left image: another data set's subject_01 in the
+    same WORK is another person)."""
     rdir = Path(work) / subject.name
-    if not (rdir / "params.json").is_file():
+    if not _made_from(rdir, subject / "capture"):
         from workbench.pipeline import reconstruct_folder
 
         reconstruct_folder(subject / "capture", rdir, report=False)
     return rdir
+
+
+def _made_from(rdir: Path, capture: Path) -> bool:
+    from workbench import io
+
+    view = rdir / "neutral_view.png"
+    if not ((rdir / "params.json").is_file() and view.is_file() and (capture / "left.png").is_file()):
+        return False
+    a, b = io.read_image_rgb(view), io.read_image_rgb(capture / "left.png")
+    return a.shape == b.shape and bool(np.array_equal(a, b))
 
 
 def read_truth(subject: Path):
