@@ -239,7 +239,7 @@ def build_person(rec, config: TrackerConfig | None = None, library=None,
                  capture_dir=None) -> PersonModel:
     """The person's model of a reconstruction (``affect.library.FittedFace``), landmarks calibrated on
     the neutral face at the reconstruction's pose as the left camera saw it: the capture's left
-    image (``capture_dir``), else the reconstruction's own ``neutral_view.png`` (a crop of it),
+    image (``capture_dir``), else the reconstruction's own ``neutral_view.png`` (a copy of it),
     else the capture params.json names; without any, left for the first video frame (module
     docstring, step 2). Then for the head's turns, on renders of the avatar (its texture)."""
     from workbench.affect import library as affect
