@@ -262,9 +262,9 @@ def build_person(rec, config: TrackerConfig | None = None, library=None,
         if cdir is None:
             if rec.params.data.get("capture_dir"):
                 log.warning("track: %s has no neutral_view.png and the capture its params.json names (%s) is not "
-                            "found; the first video frame calibrates the landmarks and their turns are not "
-                            "calibrated (pass --capture CAPTURE_DIR, or reconstruct again)", rec.name,
-                            rec.params.data["capture_dir"])
+                            "found; the first video frame calibrates the landmarks, their turns are not calibrated "
+                            "and whether the video shows this person cannot be checked (pass --capture "
+                            "CAPTURE_DIR, or reconstruct again)", rec.name, rec.params.data["capture_dir"])
             return person
         if not (cdir / "left.png").is_file() or not (cdir / "calib.json").is_file():
             raise io.CaptureError(f"{cdir}: not a capture folder (left.png, calib.json)", file=cdir)
