@@ -214,12 +214,11 @@ def default_camera(rec, capture_dir=None) -> Camera:
 
 
 def neutral_view_of(rdir: Path, params: dict):
-    """(RGB image, K, dist, image size (w, h)) of the reconstruction's own ``neutral_view.png``
-    (``pipeline.neutral_view``), or None when it has none."""
+    """(path, K, dist, image size (w, h)) of the reconstruction's own ``neutral_view.png``
+    (``pipeline.neutral_view``), or None when it has none; the image itself is not read."""
     nv = params.get("neutral_view")
     if not nv or not (Path(rdir) / str(nv.get("file", ""))).is_file():
         return None
-    path = Path(rdir) / nv["file"]
     try:
         K = _checks.as_array(nv["K"], "neutral_view K", (3, 3))
         dist = _checks.as_array(nv["dist"], "neutral_view dist", (5,))
@@ -227,12 +226,7 @@ def neutral_view_of(rdir: Path, params: dict):
     except (KeyError, TypeError, ValueError) as exc:
         raise io.CaptureError(f"{Path(rdir).name}/params.json: 'neutral_view' needs K (3x3), dist (5) and image_size "
                               f"({exc}); reconstruct the capture again", field="neutral_view") from exc
-    img = io.read_image_rgb(path)
-    if (img.shape[1], img.shape[0]) != size:
-        raise io.CaptureError(f"{Path(rdir).name}/{nv['file']}: {img.shape[1]}x{img.shape[0]} px but params.json "
-                              f"neutral_view image_size is {size[0]}x{size[1]}; reconstruct the capture again",
-                              file=path)
-    return img, K, dist, size
+    return Path(rdir) / nv["file"], K, dist, size
 
 
 def build_person(rec, config: TrackerConfig | None = None, library=None,
@@ -255,7 +249,12 @@ def build_person(rec, config: TrackerConfig | None = None, library=None,
     if capture_dir is None:
         view = neutral_view_of(rdir, rec.params.data)
     if view is not None:
-        img, K, dist, size = view
+        path, K, dist, size = view
+        img = io.read_image_rgb(path)
+        if (img.shape[1], img.shape[0]) != size:
+            raise io.CaptureError(f"{rec.name}/{path.name}: {img.shape[1]}x{img.shape[0]} px but params.json "
+                                  f"neutral_view image_size is {size[0]}x{size[1]}; reconstruct the capture again",
+                                  file=path)
         source = "the reconstruction's neutral_view.png (capture left image, neutral, reconstruction pose)"
     else:
         cdir = Path(capture_dir) if capture_dir is not None else capture_dir_of(rdir, rec.params.data)

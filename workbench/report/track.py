@@ -118,8 +118,8 @@ def track_report(out: Path, doc: dict, frames, have_strip: bool, have_avatar: bo
     rep.add_table("Speed as a fraction of real time (wall time / video duration)",
                   [{"stage": k, "fraction_of_real_time": v} for k, v in sp["stages_over_video_s"].items()]
                   + [{"stage": "track (sum)", "fraction_of_real_time": sp["track_s_over_video_s"]}]
-                  + ([{"stage": "the whole command (start-up, calibration, filmstrip)",
-                       "fraction_of_real_time": sp["command_s_over_video_s"]}] if "command_s_over_video_s" in sp else []))
+                  + [{"stage": "the whole command (start-up, calibration, filmstrip)",
+                      "fraction_of_real_time": sp["command_s_over_video_s"]}])
     rep.add_config(doc["method"], "Method")
     rep.add_timings({k: v for k, v in timings.items() if k != "total"})
     rep.write(out, "track.html")
