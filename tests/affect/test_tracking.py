@@ -272,6 +272,66 @@ def test_texture_points_are_material_points_of_the_deformed_face(template_person
     assert A2.shape == (len(names), len(px2), 3)
 
 
+def _with_reference(person, gray, K_ref=None, dist=None):
+    import dataclasses
+
+    return dataclasses.replace(person, reference=tk.ReferenceView(gray, K if K_ref is None else K_ref,
+                                                                  np.zeros(5) if dist is None else dist, "test"))
+
+
+def test_anchors_are_points_of_the_neutral_face_found_again_where_the_frame_moved_them(template_person):
+    """Each anchor is where its reference corner's ray meets the neutral face (so at R = I it projects
+    onto that corner), only on the rigid part; in a frame whose texture moved by a whole number of
+    pixels, LK started where the fit puts them finds them moved by exactly that."""
+    p = template_person
+    ref = _speckle(1)[:, :, 0]
+    anc = tk.AnchorPoints(_with_reference(p, ref), K, np.zeros(5), (640, 480), rigid_mm=2.0, max_points=200)
+    assert anc.points_total >= 40
+    c = p.centre_mm
+    x = p.neutral_mm @ K.T                                   # R = I, T = 0: the reference's pose
+    mm_px = anc.mm @ K.T
+    np.testing.assert_allclose(mm_px[:, :2] / mm_px[:, 2:], anc.px_ref, atol=0.02)
+    assert np.linalg.norm(anc.basis, axis=2).max() < 2.0     # rigid: no field moves them 2 mm
+    assert np.isfinite(x).all() and np.allclose(c, p.neutral_mm.mean(0))
+    still = tk.FitState(np.eye(3), np.zeros(3), np.zeros(len(p.basis_names)))
+    shifted = np.roll(ref, (-3, 4), axis=(0, 1))             # texture 4 px right, 3 px up
+    mm, px, A = anc.track(np.repeat(shifted[:, :, None], 3, axis=2), still)
+    assert len(mm) >= 0.9 * anc.points_total
+    d = px - (mm @ K.T)[:, :2] / (mm @ K.T)[:, 2:]
+    assert np.median(np.abs(d - [4.0, -3.0])) < 0.05 and np.percentile(np.abs(d - [4.0, -3.0]), 95) < 0.3, d
+    # where the fit puts them far from any texture that matches (beyond the gate), they are dropped
+    away = tk.FitState(np.eye(3), np.array([40.0, 0.0, 0.0]), np.zeros(len(p.basis_names)))
+    assert anc.track(np.repeat(ref[:, :, None], 3, axis=2), away) is None
+
+
+def test_anchor_reference_is_resampled_into_another_video_camera(template_person):
+    """A video camera with other intrinsics and distortion at the same place sees a reference
+    point's texture where that camera projects the point's ray."""
+    import cv2
+
+    from workbench.conversions import project_px
+
+    ref = np.zeros((480, 640), np.uint8)
+    K_ref = K
+    rays = np.array([[-0.12, -0.08, 1.0], [0.1, 0.05, 1.0], [0.0, 0.0, 1.0], [0.2, -0.15, 1.0]])
+    for u, v in project_px(rays, K_ref, None):
+        cv2.circle(ref, (int(round(u * 16)), int(round(v * 16))), 5 * 16, 255, -1, cv2.LINE_AA, 4)
+    K_v = np.array([[1250.0, 0, 402], [0, 1250.0, 298], [0, 0, 1]])
+    dist_v = np.array([-0.12, 0.05, 0.001, -0.0005, 0.0])
+    g = tk.AnchorPoints._in_camera(tk.ReferenceView(ref, K_ref, np.zeros(5), "test"), K_v, dist_v, (800, 600))
+    assert g.shape == (600, 800)
+    want = project_px(rays, K_v, dist_v)
+    ref_dots = project_px(rays, K_ref, None)
+    for (u, v), (u0, v0) in zip(want, ref_dots):
+        win = g[int(v) - 12:int(v) + 13, int(u) - 12:int(u) + 13].astype(float)
+        yy, xx = np.mgrid[int(v) - 12:int(v) + 13, int(u) - 12:int(u) + 13]
+        cen = np.array([(xx * win).sum(), (yy * win).sum()]) / win.sum()
+        assert np.linalg.norm(cen - [u, v]) < 0.3, (cen, (u, v))
+        assert ref[int(round(v0)), int(round(u0))] == 255
+    same = tk.AnchorPoints._in_camera(tk.ReferenceView(ref, K_ref, np.zeros(5), "test"), K_ref, np.zeros(5), (640, 480))
+    np.testing.assert_array_equal(same, ref)
+
+
 def test_config_rejects_a_bad_feature_region():
     with pytest.raises(ValueError, match="feature_region"):
         tk.TrackerConfig(feature_region="cheeks")
@@ -356,9 +416,11 @@ def test_rendered_clip_round_trip(sample_recon):
         out = [tr.step(f, i / 15) for i, f in enumerate(frames)]
     assert all(f.found for f in out)
     assert all(f.weights.min() >= 0 and f.weights.sum() <= 1 + 1e-9 for f in out)     # a blend with neutral
+    assert person.reference is not None and min(f.anchors for f in out) >= 10, [f.anchors for f in out]
     err = [rotation_angle_deg(f.R_camera, R) for f, (_, R) in zip(out, truth)]
-    # MediaPipe on renders: ~1.5 deg at rest, up to ~4 deg on the first smiling frames turned 8 deg
-    assert max(err) < 4.5 and np.median(err) < 2.5, np.round(err, 2)
+    # MediaPipe on renders: ~1.5 deg at rest, up to ~3 deg on the first smiling frames turned 8 deg
+    # (measured: median 1.69, max 2.81 deg with the anchors, 19-37 of them per frame; 1.88 / 3.26 without)
+    assert max(err) < 3.5 and np.median(err) < 2.1, np.round(err, 2)
     for f, (wt, R) in zip(out, truth):
         if wt.max() >= 0.6:
             assert int(np.argmax(f.weights)) == int(np.argmax(wt)) and f.weights.max() >= 0.3, (f.index, f.weights)
@@ -481,8 +543,9 @@ def test_dev_videos(dev_data, tmp_path):
     rdir = mt.reconstruction(s, tmp_path)
     frames, sec, dur, _, _ = mt.track(s, rdir, tk.TrackerConfig(), em.MAPPING_FILE)
     ev = mt.evaluate(frames, *mt.read_truth(s))
-    # measured 1.99 / 3.80 deg with two turn-calibrated pose passes (2.05 / 3.82 with one, 2.55 / 4.95 without)
-    assert ev["rotation_error_deg_median"] < 2.3 and ev["rotation_error_deg_p90"] < 4.3, ev
+    # measured 1.67 / 3.45 deg with the anchors (2.14 / 3.65 without; 2.55 / 4.95 without the turn calibration)
+    assert ev["rotation_error_deg_median"] < 1.95 and ev["rotation_error_deg_p90"] < 4.0, ev
+    assert np.median([f.anchors for f in frames]) >= 50
     assert ev["correlation"]["happy"] > 0.7 and ev["correlation"]["surprise"] > 0.8, ev["correlation"]
     # the shipped prototypes were learned on this video too: measured 0.91 (0.87 with the earlier intensity map)
     assert ev["correlation_median"] > 0.8 and ev["correlation"]["fear"] > 0.5, ev["correlation"]

@@ -64,6 +64,9 @@ def test_track_writes_json_and_html(recon, clip, tmp_path):
     assert abs(f["pose_deg"]["yaw"] - 6.0) < 4.0          # the clip turns 6 deg there
     assert doc["found_frames"] == 12 and doc["warnings"] == []
     assert "first 5 frames" in doc["method"]["neutral_reference"]
+    # the pose passes also fit points of the capture's left image found again in each frame
+    assert doc["method"]["anchors"].startswith("points of capture left image") and "median" in doc["method"]["anchors"]
+    assert np.median([fr["anchors"] for fr in doc["frames"]]) >= 10
     sp = doc["speed"]        # the whole command includes start-up and the filmstrip: more than the tracking
     assert sp["command_s_over_video_s"] > sp["track_s_over_video_s"] > sum(sp["stages_over_video_s"].values()) * 0.9
     page = (out / "track.html").read_text()

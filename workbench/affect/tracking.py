@@ -84,6 +84,11 @@ BASES = ("au", "au_all", "emotion")
 FEATURE_REGIONS = ("face", "rigid")       # where TexturePoints seeds its points
 DOMINANT_WEIGHT = 0.3      # a weight from which an emotion counts as shown (truth.json's "dominant")
 RIGID_MM = 0.5             # landmarks that no basis field at intensity 1 moves further are the rigid ones
+MIN_ANCHORS = 6            # fewer anchors found in a frame: the frame has none
+ANCHOR_WINDOW_PX = 15      # LK window of an anchor, px
+ANCHOR_LK_STOP = (3, 10, 0.03)   # LK's stop (count or eps): the reference and a frame never match exactly
+ANCHOR_MIN_NCC = 0.8       # an anchor whose patch correlates less with the reference's is another texture
+ANCHOR_GATE_PX = 8.0       # an anchor found further from where the frame's fit puts it is another texture
 
 
 # ----------------------------------------------------------------------------- configuration
@@ -111,6 +116,21 @@ class TrackerConfig:
                       accuracy moved from 68 / 74 % to 76 / 68 %; "rigid": only where no field moves
                       the surface (points for the pose alone, as before)
     min_features, max_features : fewer live points than min_features: detect new ones, up to max_features
+    anchors         : in the pose passes, also points of the neutral reference image (the image the
+                      landmarks were calibrated on, where the head is at the reconstruction's pose)
+                      found again in each frame (:class:`AnchorPoints`): their 3-D positions come
+                      from the fitted face, not from the tracker, so they carry neither MediaPipe's
+                      sliding nor the drift of points tracked frame to frame. On the dev videos,
+                      rotation median / p90 2.14 / 3.65 -> 1.67 / 3.45 deg (subject_01, where the
+                      weight, the rigid region and the correlation threshold were chosen: weight 2-4
+                      and 1-4 mm gave 1.72-1.85 deg, thresholds 0.8 / 0.9 / none 1.67 / 1.70 / 1.70),
+                      1.89 / 3.84 -> 1.63 / 3.44 (subject_02, held out); the intensities are those of
+                      the joint fit, which does not see them (with them in it too, the accuracy of
+                      the map learned without them fell 89 -> 75 % on subject_01)
+    anchor_weight   : weight of an anchor's residual against a landmark's
+    anchor_rigid_mm : anchors only where no basis field at intensity 1 moves the surface further
+                      (forehead, nose, temples: the reference shows them as they are in every frame)
+    max_anchors     : corners detected in the reference image (those on the rigid part are kept)
     min_intensity   : lower bound (< 0 lets an AU act in reverse, e.g. lips pressed = AU26 < 0,
                       brows drawn down = AU1 < 0; the mapping then sees the positive and negative
                       parts apart). The scanned model's sad, fear and anger move the face in
@@ -171,6 +191,10 @@ class TrackerConfig:
     feature_region: str = "face"
     max_features: int = 150
     min_features: int = 40
+    anchors: bool = True
+    anchor_weight: float = 3.0
+    anchor_rigid_mm: float = 2.0
+    max_anchors: int = 200
     min_cutoff_hz: float | None = 1.5
     beta: float = 0.5
     d_cutoff_hz: float = 1.0
@@ -191,7 +215,9 @@ class TrackerConfig:
                 and 6 <= self.min_features <= self.max_features <= 2000):
             raise ValueError(f"min_features and max_features must be integers with 6 <= min_features <= max_features "
                              f"<= 2000; got {self.min_features!r}, {self.max_features!r}")
-        for name in ("huber_px", "max_intensity", "d_cutoff_hz"):
+        if not (isinstance(self.max_anchors, int) and 6 <= self.max_anchors <= 2000):
+            raise ValueError(f"max_anchors must be an integer in [6, 2000]; got {self.max_anchors!r}")
+        for name in ("huber_px", "max_intensity", "d_cutoff_hz", "anchor_weight", "anchor_rigid_mm"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number; got {v!r}")
@@ -228,6 +254,18 @@ class TrackerConfig:
 
 
 @dataclass(frozen=True, eq=False)
+class ReferenceView:
+    """The neutral face as a camera saw it with the head at the reconstruction's pose (the image the
+    landmark model is calibrated on): ``gray`` (h, w) uint8, that camera's ``K`` (3, 3) px and
+    ``dist`` (OpenCV), ``source`` in words."""
+
+    gray: np.ndarray
+    K: np.ndarray
+    dist: np.ndarray
+    source: str
+
+
+@dataclass(frozen=True, eq=False)
 class PersonModel:
     """What the tracker knows of the person (camera frame of the capture's left camera, mm).
 
@@ -242,6 +280,8 @@ class PersonModel:
     pose_gradient_mm : (n, 3, 3) how the landmark model moves with the head's rotation vector, mm
                    per radian (:func:`pose_gradient`), or None
     turn_calibration : how ``pose_gradient_mm`` was found ("" when None)
+    reference    : the neutral image the landmarks were calibrated on (:class:`ReferenceView`, the
+                   anchors' source), or None
     """
 
     neutral_mm: np.ndarray
@@ -255,6 +295,7 @@ class PersonModel:
     template_variant: str = "full"
     pose_gradient_mm: np.ndarray | None = None
     turn_calibration: str = ""
+    reference: ReferenceView | None = None
 
     @property
     def calibration_text(self) -> str:
@@ -489,12 +530,13 @@ def _bounded_ls(H, g, lo, hi) -> np.ndarray:
 
 def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config: TrackerConfig,
               fit_expression: bool = True, points_mm=None, points_px=None, points_basis=None,
-              turned: bool = False) -> FitState:
+              turned: bool = False, points_weight=None) -> FitState:
     """Gauss-Newton with Huber IRLS weights and bounded intensities (module docstring, step 3).
 
     ``points_mm`` (p, 3) head-frame points of the neutral face seen at ``points_px`` (p, 2)
     undistorted px (the texture points), weighted ``config.feature_weight``; ``points_basis``
-    (k, p, 3) the basis fields at them (None: they do not move with the expression).
+    (k, p, 3) the basis fields at them (None: they do not move with the expression);
+    ``points_weight`` (p,) a factor on each point's weight (default 1).
     ``turned``: the landmark model as the head's turn moves it (:meth:`PersonModel.landmarks_at`
     at the starting rotation), else the one of the reconstruction's pose."""
     K = np.asarray(K, float)
@@ -508,7 +550,8 @@ def fit_frame(person: PersonModel, landmarks_px, K, state: FitState, use, config
         Ap = np.zeros((A.shape[0], len(points_mm), 3)) if points_basis is None else points_basis
         A = np.concatenate([A, Ap], axis=1)
         l = np.vstack([l, points_px])
-        pw = np.r_[pw, np.full(len(points_mm), config.feature_weight)]
+        pw = np.r_[pw, config.feature_weight * (np.ones(len(points_mm)) if points_weight is None
+                                                 else np.asarray(points_weight, float))]
     c = person.centre_mm
     R, T, a = state.R.copy(), state.T.copy(), state.a.copy()
     k = len(a) if fit_expression else 0
@@ -625,7 +668,8 @@ class TrackFrame:
     and is learned on them as they are); residual_px: RMS
     reprojection residual of the fit (nan when not found); held: values of an earlier frame;
     rigid_residual_px: median residual of the landmarks no basis field moves by more than
-    :data:`RIGID_MM` (the face's proportions, which no expression explains: the identity check)."""
+    :data:`RIGID_MM` (the face's proportions, which no expression explains: the identity check);
+    anchors: how many :class:`AnchorPoints` the pose was fitted to."""
 
     index: int
     t_s: float
@@ -638,6 +682,7 @@ class TrackFrame:
     held: bool = False
     timings_s: dict = field(default_factory=dict)
     rigid_residual_px: float = float("nan")
+    anchors: int = 0
 
 
 class Tracker:
@@ -676,6 +721,7 @@ class Tracker:
         self._index = 0
         self.needs_neutral = person.calibration == "none"
         self._feat = None                    # TexturePoints when config.features
+        self._anchors = None                 # AnchorPoints when config.anchors and the person has a reference
 
     def close(self) -> None:
         self.detector.close()
@@ -740,12 +786,20 @@ class Tracker:
         if self.config.features:
             self._feat.refresh(img, self.state)
         R_out = self.state.R
-        if self.person.pose_gradient_mm is not None:
-            # the pose again with the turn-calibrated landmarks, the expression held: the
-            # intensities (and the mapping learned on them) stay those of the plain model
+        anchors = None
+        if self.config.anchors and self.person.reference is not None:
+            if self._anchors is None:
+                self._anchors = AnchorPoints(self.person, self.K, self.dist, (img.shape[1], img.shape[0]),
+                                             self.config.anchor_rigid_mm, self.config.max_anchors)
+            anchors = self._anchors.track(img, self.state)
+        if self.person.pose_gradient_mm is not None or anchors is not None:
+            # the pose again with the turn-calibrated landmarks and the anchors, the expression held:
+            # the intensities (and the mapping learned on them) stay those of the plain model
+            pose_pts = _join_points(pts, anchors, self.config.anchor_weight)
             st = self.state
             for _ in range(self.config.pose_passes):        # each pass moves the landmarks to its start's turn
-                st = fit_frame(self.person, lm, self.K, st, self.use, self._pose_config, False, *pts, turned=True)
+                st = fit_frame(self.person, lm, self.K, st, self.use, self._pose_config, False, *pose_pts[:3],
+                               turned=True, points_weight=pose_pts[3])
             R_out = st.R
         tm["fit"] = time.perf_counter() - t1
         t2 = time.perf_counter()
@@ -768,7 +822,8 @@ class Tracker:
         pose = stream_pose_deg(R, self.person.cam_R)
         tm["map_filter"] = time.perf_counter() - t2
         fr = TrackFrame(idx, float(t_s), True, w, pose, R, a, self.state.residual_px, False, tm,
-                        rigid_residual(self.person, lm, self.K, self.state, self.rigid))
+                        rigid_residual(self.person, lm, self.K, self.state, self.rigid),
+                        0 if anchors is None else len(anchors[0]))
         self._last = fr
         return fr
 
@@ -891,3 +946,174 @@ class TexturePoints:
         self.bary = np.vstack([self.bary, np.c_[1.0 - uvb.sum(1), uvb]])
         self._points = None
         self.gray = gray
+
+
+def _join_points(pts, anchors, anchor_weight: float):
+    """(points_mm, points_px, points_basis, points_weight) of the texture points ``pts`` (or three
+    None) and the ``anchors`` (or None), the anchors weighted ``anchor_weight``."""
+    have = [(m, px, A, np.full(len(m), w)) for (m, px, A), w in ((pts, 1.0), (anchors or (None,) * 3, anchor_weight))
+            if m is not None and A is not None]
+    if not have:
+        return None, None, None, None
+    return (np.vstack([h[0] for h in have]), np.vstack([h[1] for h in have]),
+            np.concatenate([h[2] for h in have], axis=1), np.concatenate([h[3] for h in have]))
+
+
+def _patch_ncc(img_a, px_a, img_b, px_b, half: int = ANCHOR_WINDOW_PX // 2) -> np.ndarray:
+    """(p,) normalized cross-correlation of the (2 half + 1)^2 patches of ``img_a`` at ``px_a``
+    (p, 2) and ``img_b`` at ``px_b``, sampled bilinearly: 1 for the same texture under any gain
+    and offset of the light, low where LK stopped on another one."""
+    import cv2
+
+    if len(px_a) == 0:
+        return np.zeros(0)
+    d = np.arange(-half, half + 1, dtype=np.float32)
+    dx, dy = np.meshgrid(d, d)
+
+    def patches(img, px):
+        mx = (np.asarray(px, np.float32)[:, 0, None, None] + dx).reshape(-1, dx.shape[1])
+        my = (np.asarray(px, np.float32)[:, 1, None, None] + dy).reshape(-1, dx.shape[1])
+        out = cv2.remap(np.asarray(img, np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out = out.reshape(len(px), -1)
+        out -= out.mean(1, keepdims=True)
+        return out
+
+    a, b = patches(img_a, px_a), patches(img_b, px_b)
+    return (a * b).sum(1) / np.maximum(np.sqrt((a * a).sum(1) * (b * b).sum(1)), 1e-9)
+
+
+def _crop_box(px, w: int, h: int):
+    """((x0, y0), (x1, y1)) of the points ``px`` (p, 2) with room for LK's windows at every pyramid
+    level (:data:`ANCHOR_WINDOW_PX` at 1/4 scale, and the gate's search), within a w x h image."""
+    m = 2 * ANCHOR_WINDOW_PX + ANCHOR_GATE_PX + 8
+    lo = np.floor(np.min(px, axis=0) - m).astype(int)
+    hi = np.ceil(np.max(px, axis=0) + m).astype(int)
+    return (max(0, lo[0]), max(0, lo[1])), (min(w, hi[0]), min(h, hi[1]))
+
+
+class AnchorPoints:
+    """Points of the neutral reference image (:class:`ReferenceView`: the head at the
+    reconstruction's pose, R = I), found again in each frame by pyramidal Lucas-Kanade started
+    where the frame's fit puts them; kept when LK converges within :data:`ANCHOR_GATE_PX` of that
+    and the patch there correlates with the reference's by more than :data:`ANCHOR_MIN_NCC`
+    (normalized, so a change of gain or offset of the light does not drop it; LK alone stops on
+    some texture near any start). Each is where a ray through a corner of the reference meets the
+    fitted neutral face, so its 3-D position is the reconstruction's, not the tracker's: an
+    absolute 2D-3D correspondence that neither slides with the detector nor drifts as
+    frame-to-frame points do. Only on the rigid part of the face (no basis field moves it more
+    than ``rigid_mm``), where the reference shows the surface as it is in every frame. When the
+    video camera is not the reference's (another ``K``, distortion or size) the reference is first
+    resampled into the video camera: the same place, other intrinsics (the tracker takes the video
+    camera to stand where the capture's left camera stood).
+
+    The reference is one image: a frame lit differently, or a head turned far from it, leaves fewer
+    anchors. On the dev videos (median per frame 114 / 96) with their frames' gamma at 0.7, or a
+    light falling off across the frame: 52-83, and the rotation error 1.98 / 1.94 and 1.86 / 1.69
+    deg median, against 2.11 / 2.10 and 2.18 / 1.89 without anchors. A forward-backward check as
+    :class:`TexturePoints` has, instead of the correlation, measured no better at twice the cost.
+    With fewer than :data:`MIN_ANCHORS` a frame has none, and its pose is fitted as without them."""
+
+    def __init__(self, person: PersonModel, K, dist, image_size, rigid_mm: float = 2.0, max_points: int = 200):
+        import cv2
+        import open3d as o3d
+
+        from workbench.conversions import project_px
+        from workbench.template import load_template
+
+        ref = person.reference
+        if ref is None:
+            raise ValueError("AnchorPoints needs a person with a reference view (PersonModel.reference)")
+        self.person, self.K = person, np.asarray(K, float)
+        self.dist = np.zeros(5) if dist is None else np.asarray(dist, float).ravel()
+        w, h = (int(x) for x in image_size)
+        self.gray = self._in_camera(ref, self.K, self.dist, (w, h))
+        faces = np.asarray(load_template(person.template_variant).faces)
+        rigid_tri = (person.motion_mm[faces] < rigid_mm).all(1)
+        self.points_total = 0
+        self.mm = np.zeros((0, 3))
+        self.basis = np.zeros((len(person.basis_mm), 0, 3))
+        self.px_ref = np.zeros((0, 2), np.float32)
+        if not rigid_tri.any():
+            return
+        uv = project_px(person.neutral_mm, self.K, self.dist)            # raw px of the video camera, R = I
+        mask = np.zeros((h, w), np.uint8)
+        for f in faces[rigid_tri]:
+            cv2.fillConvexPoly(mask, np.round(uv[f]).astype(np.int32), 255)
+        mask = cv2.erode(mask, np.ones((7, 7), np.uint8))            # corners whose window stays on it
+        corners = cv2.goodFeaturesToTrack(self.gray, max_points, 0.01, 5, mask=mask, blockSize=5)
+        if corners is None:
+            return
+        corners = corners.reshape(-1, 2)
+        und = undistort_px(corners, self.K, self.dist)
+        d = np.c_[und, np.ones(len(und))] @ np.linalg.inv(self.K).T
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(person.neutral_mm.astype(np.float32)),
+                            o3d.core.Tensor(faces.astype(np.uint32)))
+        hit = scene.cast_rays(o3d.core.Tensor(np.c_[np.zeros_like(d), d].astype(np.float32)))
+        tri = hit["primitive_ids"].numpy().astype(np.int64)
+        good = np.isfinite(hit["t_hit"].numpy())
+        good[good] = rigid_tri[tri[good]]                             # the visible surface there is rigid
+        uvb = hit["primitive_uvs"].numpy()[good].astype(float)        # weights of the 2nd and 3rd corner
+        bary = np.c_[1.0 - uvb.sum(1), uvb]
+        cidx = faces[tri[good]]
+        self.px_ref = corners[good].astype(np.float32)
+        self.mm = np.einsum("pj,pjd->pd", bary, person.neutral_mm[cidx])
+        self.basis = np.einsum("pj,kpjd->kpd", bary, person.basis_mm[:, cidx])
+        self.points_total = len(self.mm)
+
+    @staticmethod
+    def _in_camera(ref: ReferenceView, K, dist, size) -> np.ndarray:
+        """The reference image as the video camera (``K``, ``dist``, ``size``) would see it from the
+        same place: a copy when the cameras agree, else resampled through the rays."""
+        import cv2
+
+        from workbench.conversions import project_px
+
+        g = np.asarray(ref.gray)
+        rdist = np.zeros(5) if ref.dist is None else np.asarray(ref.dist, float).ravel()
+        same = ((g.shape[1], g.shape[0]) == tuple(size) and np.allclose(ref.K, K, atol=1e-9)
+                and np.allclose(np.resize(rdist, 5), np.resize(dist, 5), atol=1e-12))
+        if same:
+            return g.copy()
+        w, h = size
+        u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+        und = undistort_px(np.c_[u.ravel(), v.ravel()], K, dist)
+        rays = np.c_[und, np.ones(len(und))] @ np.linalg.inv(K).T
+        src = project_px(rays, np.asarray(ref.K, float), rdist).astype(np.float32)
+        return cv2.remap(g, src[:, 0].reshape(h, w), src[:, 1].reshape(h, w), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def track(self, bgr, state: FitState):
+        """(neutral points (p, 3), undistorted px (p, 2), fields (k, p, 3)) of the anchors found in
+        this frame near where ``state`` (this frame's fit) puts them, or None."""
+        import cv2
+
+        from workbench.conversions import project_px
+
+        if self.points_total < MIN_ANCHORS:
+            return None
+        c = self.person.centre_mm
+        X = (self.mm + np.tensordot(state.a, self.basis, 1) - c) @ state.R.T + c + state.T
+        if np.any(X[:, 2] <= 0):
+            return None
+        pred = project_px(X, self.K, self.dist).astype(np.float32)
+        img = np.asarray(bgr)
+        (x0, y0), (x1, y1) = _crop_box(np.vstack([pred, self.px_ref]), img.shape[1], img.shape[0])
+        if x1 - x0 < ANCHOR_WINDOW_PX or y1 - y0 < ANCHOR_WINDOW_PX:
+            return None
+        # LK's pyramids on the face alone; one box for both images (LK wants them the same size)
+        gray = cv2.cvtColor(img[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+        ref = self.gray[y0:y1, x0:x1]
+        off = np.array([x0, y0], np.float32)
+        win = (ANCHOR_WINDOW_PX, ANCHOR_WINDOW_PX)
+        ref_pts = (self.px_ref - off).reshape(-1, 1, 2)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(ref, gray, ref_pts, (pred - off).reshape(-1, 1, 2),
+                                              winSize=win, maxLevel=2, criteria=ANCHOR_LK_STOP,
+                                              flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        p1 = p1.reshape(-1, 2) + off
+        ok = (st1.ravel() == 1) & (np.linalg.norm(p1 - pred, axis=1) < ANCHOR_GATE_PX)
+        ok[ok] = _patch_ncc(ref, ref_pts.reshape(-1, 2)[ok], gray, p1[ok] - off) > ANCHOR_MIN_NCC
+        if ok.sum() < MIN_ANCHORS:
+            return None
+        return self.mm[ok], undistort_px(p1[ok], self.K, self.dist), self.basis[:, ok]

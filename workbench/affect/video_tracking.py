@@ -126,7 +126,8 @@ def check_result(video: Path, res: dict, eye_px: float) -> list:
 
 
 def frame_records(frames) -> list:
-    """track.json's ``frames[]``: per frame index, time, found, weights, pose, R_camera, residual."""
+    """track.json's ``frames[]``: per frame index, time, found, weights, pose, R_camera, residual, and
+    how many anchors the pose was fitted to."""
     out = []
     for f in frames:
         out.append({"index": f.index, "t_s": round(f.t_s, 4), "found": bool(f.found),
@@ -134,8 +135,21 @@ def frame_records(frames) -> list:
                     "pose_deg": {k: round(float(v), 3) for k, v in zip(("yaw", "pitch", "roll"), f.pose_deg)},
                     "R_camera": np.round(f.R_camera, 6).tolist(),
                     **({"held": True} if f.held else {}),
-                    "residual_px": None if not math.isfinite(f.residual_px) else round(f.residual_px, 3)})
+                    "residual_px": None if not math.isfinite(f.residual_px) else round(f.residual_px, 3),
+                    "anchors": int(f.anchors)})
     return out
+
+
+def _anchor_text(person, config, frames) -> str:
+    """track.json ``method.anchors``: whether the pose was fitted to anchors of the neutral reference, and how many."""
+    if not config.anchors:
+        return "off"
+    if person.reference is None:
+        return "none: no neutral reference image (the landmarks were not calibrated on the capture)"
+    n = [f.anchors for f in frames if f.found]
+    return (f"points of {person.reference.source} found again by Lucas-Kanade, on the face's rigid part "
+            f"(basis motion < {config.anchor_rigid_mm:g} mm), weight {config.anchor_weight:g}, in the pose passes: "
+            f"median {int(np.median(n)) if n else 0} per frame, none on {sum(k == 0 for k in n)} of {len(n)} frames")
 
 
 def track_document(video: Path, rec, person, camera, config, mapping, res: dict, warnings: list) -> dict:
@@ -158,6 +172,7 @@ def track_document(video: Path, rec, person, camera, config, mapping, res: dict,
                    "filter": ("none" if config.min_cutoff_hz is None else
                               f"one-euro on the weights, min cutoff {config.min_cutoff_hz} Hz, beta {config.beta}"
                               + ("; and on the rotation" if config.filter_pose else "; rotation unfiltered")),
+                   "anchors": _anchor_text(person, config, frames),
                    "dead_zone": config.dead_zone,
                    "neutral_reference": (f"the mean intensities of the first {config.neutral_frames} frames with a face "
                                          "(the sender is taken to start with a neutral face)" if config.neutral_frames
@@ -236,6 +251,8 @@ def build_person(rec, config: TrackerConfig | None = None, library=None,
     image (``capture_dir``), else the reconstruction's own ``neutral_view.png`` (a copy of it),
     else the capture params.json names; without any, left for the first video frame (module
     docstring, step 2). Then for the head's turns, on renders of the avatar (its texture)."""
+    import cv2
+
     from workbench.affect import library as affect
 
     config = config or TrackerConfig()
@@ -277,7 +294,10 @@ def build_person(rec, config: TrackerConfig | None = None, library=None,
             log.warning("track: no face found in %s; the first video frame calibrates the landmarks", source)
             return person
         lm = undistort_px(lm, K, dist)
-        person = person.with_landmarks(calibrate_landmarks(person, lm, K), source)
+        person = dataclasses.replace(person.with_landmarks(calibrate_landmarks(person, lm, K), source),
+                                     reference=tk.ReferenceView(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), np.asarray(K, float),
+                                                                np.zeros(5) if dist is None else np.asarray(dist, float),
+                                                                source))
         tex_path = rdir / "face_texture.png"
         if config.pose_calibration_deg is None or not tex_path.is_file():
             return person
