@@ -32,10 +32,14 @@ Per frame (:class:`Tracker`):
    (:class:`TexturePoints`: tracked frame to frame by Lucas-Kanade, put on the fitted face when
    found, then moving with the basis fields at the point of the surface where they lie) join the
    fit: they follow the skin, where MediaPipe's landmarks lag a turn and smooth small motions.
-   With a turn calibration, the reported rotation comes from pose-only fits with the turned
-   landmark model (``pose_passes``, each placing the landmarks at the rotation the previous one
-   found), the intensities held (fitting them with it too cost accuracy or correlation on the dev
-   videos, README; the mapping is learned on the plain model's intensities).
+   The reported rotation comes from pose-only fits (``pose_passes``, each placing the landmarks at
+   the rotation the previous one found) with the turned landmark model and, beside the texture
+   points, anchors (:class:`AnchorPoints`): points of the neutral image the landmarks were
+   calibrated on, found again in each frame, whose 3-D positions are the fitted face's at the
+   reconstruction's pose, so that neither the detector's sliding nor the texture points' drift
+   reaches the pose. The intensities are held there (fitting them with the turned model too cost
+   accuracy or correlation on the dev videos, README; the mapping is learned on the plain model's
+   intensities).
 4. **Emotion weights from the intensities** (``mapping``, :func:`load_mapping`): the intensities
    are taken relative to the person's neutral, their mean over the first ``neutral_frames``
    frames with a face (the sender starts with a neutral face, as the paper's driver sits down);
