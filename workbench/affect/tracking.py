@@ -129,8 +129,8 @@ class TrackerConfig:
                       weight, the rigid region and the correlation threshold were chosen: weight 2-4
                       and 1-4 mm gave 1.72-1.85 deg, thresholds 0.8 / 0.9 / none 1.67 / 1.70 / 1.70),
                       1.89 / 3.84 -> 1.63 / 3.44 (subject_02, held out); the intensities are those of
-                      the joint fit, which does not see them (with them in it too, the accuracy of
-                      the map learned without them fell 89 -> 75 % on subject_01)
+                      the joint fit, which does not see them (with them in it too, over the whole
+                      face, maps re-learned: cross-validated accuracy 89 / 76 -> 72 / 59 %)
     anchor_weight   : weight of an anchor's residual against a landmark's
     anchor_rigid_mm : anchors only where no basis field at intensity 1 moves the surface further
                       (forehead, nose, temples: the reference shows them as they are in every frame)
