@@ -317,10 +317,13 @@ class _Builder:
         self.faces.append((a, b, c))
 
 
-def _box(builder, anchor, c_tpl, corners_tpl, follow, jaw, uv):
-    """A closed hexahedron from 8 template points (order: x0y0z0, x1y0z0, x1y1z0, x0y1z0, then z1)."""
+def _box(builder, anchor, c_tpl, corners_tpl, follow, jaw, uv, ends=(True, True)):
+    """A hexahedron from 8 template points (order: x0y0z0, x1y0z0, x1y1z0, x0y1z0, then z1);
+    ``ends``: whether to close its x1 and x0 ends (an end against the next box of a row is left
+    open: two coincident faces seen edge-on rasterise as a hairline through whatever is in front)."""
     idx = [builder.add(anchor, p - c_tpl, follow, jaw, uv) for p in corners_tpl]
-    quads = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (2, 3, 7, 6), (1, 2, 6, 5), (0, 4, 7, 3)]
+    quads = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (2, 3, 7, 6)]
+    quads += [q for q, keep in zip([(1, 2, 6, 5), (0, 4, 7, 3)], ends) if keep]
     for a, b, c, d in quads:
         builder.tri(idx[a], idx[b], idx[c]), builder.tri(idx[a], idx[c], idx[d])
 
@@ -434,7 +437,7 @@ def _add_mouth(b: _Builder, template, face_index_of, sets, pairs, S, faces) -> N
     def teeth(widths, edge_y, height, z_front, up_side, jaw, depth_mm):
         for side in (-1, 1):
             s0 = 0.0
-            for w in widths:
+            for k, w in enumerate(widths):
                 gap = 0.0          # contiguous: dark gaps between bright teeth read as a clenched grimace
                 p0, p1 = arch(s0 + gap), arch(s0 + w - gap)
                 p0[0] *= side
@@ -446,9 +449,12 @@ def _add_mouth(b: _Builder, template, face_index_of, sets, pairs, S, faces) -> N
                     for (px, pz), yy in (((p0[0], p0[2]), y0), ((p1[0], p1[2]), y0), ((p1[0], p1[2]), y1),
                                          ((p0[0], p0[2]), y1)):
                         corners.append(np.array([px, yy, z_front + pz + zb]))
-                if side < 0:       # keep the box's winding outward after mirroring
+                # the row is contiguous: only the last tooth's distal end is closed (x1 is distal)
+                ends = (k == len(widths) - 1, False)
+                if side < 0:       # keep the box's winding outward after mirroring (x0 and x1 swap)
                     corners = [corners[i] for i in (1, 0, 3, 2, 5, 4, 7, 6)]
-                _box(b, centre_anchor, m, corners, 0.0, jaw, _palette_uv("teeth", (s0 - w / 2) / 30.0))
+                    ends = ends[::-1]
+                _box(b, centre_anchor, m, corners, 0.0, jaw, _palette_uv("teeth", (s0 - w / 2) / 30.0), ends)
 
     # at rest with the lips apart ~2-3 mm of the upper incisors show (Vig & Brundo, J Prosthet Dent
     # 1978: 1.9 mm men, 3.4 mm women); the lower incisors far less (the same study), so an open mouth
