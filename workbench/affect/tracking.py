@@ -842,6 +842,24 @@ class Tracker:
         return a - self._neutral_sum / self._neutral_n
 
 
+def _triangles_mask(uv_px, faces, shape, erode_px: int) -> np.ndarray:
+    """(h, w) uint8 mask (255) of the triangles ``faces`` at pixel positions ``uv_px``, eroded by an
+    ``erode_px`` square (corners found in it keep their window on the surface)."""
+    import cv2
+
+    mask = np.zeros(shape, np.uint8)
+    for f in faces:             # one by one: several contours in one call leave their overlaps empty
+        cv2.fillConvexPoly(mask, np.round(uv_px[f]).astype(np.int32), 255)
+    return cv2.erode(mask, np.ones((erode_px, erode_px), np.uint8))
+
+
+def _pixel_rays(px, K, dist) -> np.ndarray:
+    """(p, 3) unit directions, camera frame, of the rays through raw pixels ``px`` (p, 2)."""
+    und = undistort_px(px, K, dist)
+    d = np.c_[und, np.ones(len(und))] @ np.linalg.inv(K).T
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
 class TexturePoints:
     """Texture points on the face, tracked frame to frame by pyramidal Lucas-Kanade with a
     forward-backward check (0.5 px). Each is put on the fitted face when detected (a ray cast into
@@ -921,19 +939,14 @@ class TexturePoints:
         gray = self.gray if self.gray is not None else cv2.cvtColor(np.asarray(bgr), cv2.COLOR_BGR2GRAY)
         shape = self.person.neutral_mm + np.tensordot(state.a, self.person.basis_mm, 1)
         uv = _project((shape - c) @ state.R.T + c + state.T, self.K)
-        mask = np.zeros(gray.shape, np.uint8)
-        for f in self.seed_faces:
-            cv2.fillConvexPoly(mask, np.round(uv[f]).astype(np.int32), 255)
-        mask = cv2.erode(mask, np.ones((5, 5), np.uint8))
+        mask = _triangles_mask(uv, self.seed_faces, gray.shape, 5)
         for p in self.px:
             cv2.circle(mask, (int(p[0]), int(p[1])), 6, 0, -1)
         new = cv2.goodFeaturesToTrack(gray, self.max_points, 0.01, 6, mask=mask, blockSize=5)
         if new is None:
             return
         new = new.reshape(-1, 2)
-        und = undistort_px(new, self.K, self.dist)
-        d = np.c_[und, np.ones(len(und))] @ np.linalg.inv(self.K).T
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d = _pixel_rays(new, self.K, self.dist)
         # rays in the head frame: X_head = R^T (X - c - T) + c
         o = state.R.T @ (-c - state.T) + c
         dh = d @ state.R
@@ -1040,17 +1053,12 @@ class AnchorPoints:
         if not rigid_tri.any():
             return
         uv = project_px(person.neutral_mm, self.K, self.dist)            # raw px of the video camera, R = I
-        mask = np.zeros((h, w), np.uint8)
-        for f in faces[rigid_tri]:
-            cv2.fillConvexPoly(mask, np.round(uv[f]).astype(np.int32), 255)
-        mask = cv2.erode(mask, np.ones((7, 7), np.uint8))            # corners whose window stays on it
+        mask = _triangles_mask(uv, faces[rigid_tri], (h, w), 7)    # corners whose window stays on it
         corners = cv2.goodFeaturesToTrack(self.gray, max_points, 0.01, 5, mask=mask, blockSize=5)
         if corners is None:
             return
         corners = corners.reshape(-1, 2)
-        und = undistort_px(corners, self.K, self.dist)
-        d = np.c_[und, np.ones(len(und))] @ np.linalg.inv(self.K).T
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d = _pixel_rays(corners, self.K, self.dist)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(person.neutral_mm.astype(np.float32)),
                             o3d.core.Tensor(faces.astype(np.uint32)))
