@@ -9,8 +9,10 @@ VIDEO is the sender's camera (anything OpenCV's FFmpeg backend reads: mp4v, VP8/
 RECON_DIR is an output folder of ``pipelines/reconstruct.py`` (face.ply, params.json,
 face_texture.png). CALIB_JSON holds the video camera's ``image_size`` [w, h], ``K`` and ``dist``
 (default: the reconstruction's left camera, from its capture's calib.json). The capture's
-left image (``--capture``, default the capture params.json names) calibrates where MediaPipe
-puts each landmark on this person (``workbench.affect.tracking``).
+left image (``--capture``, default the reconstruction's ``neutral_view.png`` or the capture
+params.json names) calibrates where MediaPipe puts each landmark on this person, and its
+corners on the face's rigid part, found again in each frame, anchor the pose
+(``workbench.affect.tracking``).
 
 Writes into DIR: ``track.json`` (``fps``, ``n_frames``, ``frames[]`` with ``index``, ``t_s``,
 ``found``, ``weights`` {happy, sad, fear, disgust, anger, surprise} in [0, 1], ``pose_deg``
