@@ -329,16 +329,15 @@ def _box(builder, anchor, c_tpl, corners_tpl, follow, jaw, uv, ends=(True, True)
 
 
 def _point_in_tri_uv(p2, tv2, tuv):
-    """UV at 2-D point p2 of triangles tv2 (k, 3, 2) with UVs tuv (k, 3, 2); nearest triangle if outside."""
-    best, best_d = None, np.inf
-    for v, uv in zip(tv2, tuv):
-        T = np.array([v[1] - v[0], v[2] - v[0]]).T
-        l12 = np.linalg.solve(T, p2 - v[0])
-        lam = np.array([1 - l12.sum(), l12[0], l12[1]])
-        d = -min(0.0, lam.min())
-        if d < best_d:
-            best_d, best = d, np.clip(lam, 0, None) / np.clip(lam, 0, None).sum() @ uv
-    return best
+    """UV at 2-D point p2 of triangles tv2 (k, 3, 2) with UVs tuv (k, 3, 2); nearest triangle if outside
+    (the first of the least outside, by its most negative barycentric coordinate)."""
+    tv2, tuv = np.asarray(tv2, float), np.asarray(tuv, float)
+    T = np.stack([tv2[:, 1] - tv2[:, 0], tv2[:, 2] - tv2[:, 0]], axis=2)      # (k, 2, 2): edges as columns
+    l12 = np.linalg.solve(T, (np.asarray(p2, float) - tv2[:, 0])[..., None])[..., 0]
+    lam = np.c_[1 - l12.sum(1), l12]
+    i = int(np.argmin(-np.minimum(0.0, lam.min(1))))
+    w = np.clip(lam[i], 0, None)
+    return w / w.sum() @ tuv[i]
 
 
 def _refined_loop(faces, n_base: int, base_loop) -> tuple[list, list]:
