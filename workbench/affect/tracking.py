@@ -261,7 +261,7 @@ class TrackerConfig:
 class ReferenceView:
     """The neutral face as a camera saw it with the head at the reconstruction's pose (the image the
     landmark model is calibrated on): ``gray`` (h, w) uint8, that camera's ``K`` (3, 3) px and
-    ``dist`` (OpenCV), ``source`` in words."""
+    ``dist`` (OpenCV coefficients, zeros without distortion), ``source`` in words."""
 
     gray: np.ndarray
     K: np.ndarray
@@ -1083,16 +1083,14 @@ class AnchorPoints:
         from workbench.conversions import project_px
 
         g = np.asarray(ref.gray)
-        rdist = np.zeros(5) if ref.dist is None else np.asarray(ref.dist, float).ravel()
-        same = ((g.shape[1], g.shape[0]) == tuple(size) and np.allclose(ref.K, K, atol=1e-9)
-                and np.allclose(np.resize(rdist, 5), np.resize(dist, 5), atol=1e-12))
-        if same:
-            return g.copy()
+        rdist = np.asarray(ref.dist, float).ravel()
+        if ((g.shape[1], g.shape[0]) == tuple(size) and np.allclose(ref.K, K, atol=1e-9)
+                and rdist.shape == dist.shape and np.allclose(rdist, dist, atol=1e-12)):
+            return g                                    # read only: LK and the correlation take crops of it
         w, h = size
         u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-        und = undistort_px(np.c_[u.ravel(), v.ravel()], K, dist)
-        rays = np.c_[und, np.ones(len(und))] @ np.linalg.inv(K).T
-        src = project_px(rays, np.asarray(ref.K, float), rdist).astype(np.float32)
+        src = project_px(_pixel_rays(np.c_[u.ravel(), v.ravel()], K, dist), np.asarray(ref.K, float),
+                         rdist).astype(np.float32)
         return cv2.remap(g, src[:, 0].reshape(h, w), src[:, 1].reshape(h, w), cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
